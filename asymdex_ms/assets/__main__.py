@@ -1,0 +1,19 @@
+"""Build all assets into the cache: `python -m asymdex_ms.assets [--force]`."""
+
+import argparse
+
+from asymdex_ms.assets import cache_dir
+from asymdex_ms.assets.shadow_hand import ensure_shadow_hand
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(prog="python -m asymdex_ms.assets", description=__doc__)
+    parser.add_argument("--force", action="store_true", help="rebuild generated assets even if they are up to date")
+    args = parser.parse_args()
+    print(f"asset cache: {cache_dir()}")
+    for side, path in ensure_shadow_hand(force=args.force).items():
+        print(f"shadow hand ({side}): {path}")
+
+
+if __name__ == "__main__":
+    main()

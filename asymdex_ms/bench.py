@@ -1,0 +1,71 @@
+"""Speed benchmark: ``python -m asymdex_ms.bench --env-id BlockInCup-v1``.
+
+For each space, one CPU env is stepped with uniform random actions and timed. Reported per space:
+control steps/s, and the share of step time spent inside PhysX (the scene's physics step / total
+env.step time; 1.0 is the physical limit, everything else is our Python: controller,
+observations, reward, evaluation). Steps after which an episode ended are followed by a reset,
+which is not timed.
+"""
+import json
+import time
+from dataclasses import dataclass, field
+from typing import Optional
+
+import gymnasium as gym
+import torch
+import tyro
+
+import asymdex_ms  # noqa: F401  (registers the envs)
+from asymdex_ms.envs.spaces import SPACES
+
+
+@dataclass
+class Args:
+    env_id: str = "BlockInCup-v1"
+    spaces: list = field(default_factory=lambda: list(SPACES))
+    steps: int = 300
+    seed: int = 0
+    json_out: Optional[str] = None
+    """also write the rows as JSON to this file"""
+
+
+def bench_space(env_id: str, space: str, steps: int, seed: int) -> dict:
+    env = gym.make(env_id, num_envs=1, space=space, sim_backend="cpu", obs_mode="state")
+    u = env.unwrapped
+    physics = [0.0]
+    step_scene = u.scene.step
+
+    def timed_scene_step():
+        t = time.perf_counter()
+        step_scene()
+        physics[0] += time.perf_counter() - t
+
+    u.scene.step = timed_scene_step
+    env.reset(seed=seed)
+    generator = torch.Generator().manual_seed(seed)
+    env.step(torch.zeros(env.action_space.shape))  # warm-up
+    physics[0], total = 0.0, 0.0
+    for _ in range(steps):
+        action = torch.rand(env.action_space.shape, generator=generator) * 2 - 1
+        t = time.perf_counter()
+        _, _, terminated, truncated, _ = env.step(action)
+        total += time.perf_counter() - t
+        if (terminated | truncated).any():
+            env.reset()
+    env.close()
+    return dict(env_id=env_id, space=space, steps_per_s=steps / total, physx_share=physics[0] / total)
+
+
+def main(args: Args) -> list:
+    rows = [bench_space(args.env_id, s, args.steps, args.seed) for s in args.spaces]
+    print(f"{'space':<9} {'steps/s':>8} {'PhysX share':>12}")
+    for r in rows:
+        print(f"{r['space']:<9} {r['steps_per_s']:>8.1f} {r['physx_share']:>12.2f}")
+    if args.json_out:
+        with open(args.json_out, "w") as f:
+            json.dump(rows, f, indent=1)
+    return rows
+
+
+if __name__ == "__main__":
+    main(tyro.cli(Args))

@@ -1,0 +1,284 @@
+"""The shared base of every AsymDex task: two hands with roles, the frame P_f, the four spaces.
+
+A task subclass states only what is particular to it: its objects (``_load_scene``), where the hand
+bases start (``_sample_base_poses``), the grasps that hold the objects at reset (``grasps``),
+``evaluate`` and the reward. Everything else lives here once:
+
+- roles: ``self.dominant`` / ``self.facilitating`` (the agents) and ``self.dominant_object`` /
+  ``self.facilitating_object`` (the actors); the pose of ``facilitating_object`` is the frame P_f.
+- the ``space`` kwarg (sym / asym / rel / asymdex) sets the flat Box action and the observation.
+- actions change persistent targets: finger joint targets and hand base pose targets. Base
+  targets are changed in the world (sym, asym) or through the relative controller (Eq. 1).
+- held objects start in the hands in a grasp that holds by contact and friction alone.
+"""
+import inspect
+
+import gymnasium as gym
+import numpy as np
+import sapien
+import torch
+
+from mani_skill.envs.sapien_env import BaseEnv
+from mani_skill.sensors.camera import CameraConfig
+from mani_skill.utils import sapien_utils
+from mani_skill.utils.building.ground import build_ground
+from mani_skill.utils.structs.pose import Pose
+from mani_skill.utils.structs.types import GPUMemoryConfig, SimConfig
+
+from asymdex_ms.envs import se3, spaces
+from asymdex_ms.envs.grasps import load_grasps
+from asymdex_ms.envs.relative_control import relative_pose, split_relative_command
+
+ROLES = ("dominant", "facilitating")
+
+
+class BimanualEnv(BaseEnv):
+    """Base class; see the module docstring. Subclasses set ``SUPPORTED_ROBOTS`` and the hooks."""
+
+    SUPPORTED_REWARD_MODES = ["normalized_dense", "dense", "sparse", "none"]
+    SUPPORTED_ROBOTS = [("shadow_hand_right", "shadow_hand_left")]
+
+    # Per-step scaling of a [-1, 1] action into target changes.
+    finger_action_scale = 0.1  # rad
+    base_position_scale = 0.01  # m
+    base_rotation_scale = 0.05  # rad
+    # What the observation holds besides poses (Shadow tasks: both, as in the paper).
+    obs_joint_velocities = True
+    obs_previous_action = True
+    # An object whose centre drops below this height has fallen to the ground.
+    fall_height = 0.1
+    grasp_seeds: dict  # role -> GraspSeed, set by each task (see grasps.py)
+
+    def __init__(self, *args, space: str = "asymdex", alpha: float = 0.5, robot_uids=None, **kwargs):
+        _check_kwargs(type(self), kwargs)
+        self.space = spaces.get_space(space)
+        if not 0.0 <= float(alpha) <= 1.0:
+            raise ValueError(f"alpha must be in [0, 1] (1: only the dominant hand moves, 0: only the facilitating hand), got {alpha}")
+        self.alpha = float(alpha)
+        super().__init__(*args, robot_uids=robot_uids or self.SUPPORTED_ROBOTS[0], **kwargs)
+        self.single_action_space = gym.spaces.Box(-1.0, 1.0, (sum(self._action_sizes.values()),), np.float32)
+        self._orig_single_action_space = self.agent.single_action_space
+        self.action_space = gym.vector.utils.batch_space(self.single_action_space, self.num_envs)
+
+    # ------------------------------------------------------------------ configuration
+    @property
+    def _default_sim_config(self):
+        # 120 Hz physics, 60 Hz control: Bi-DexHands' rates for its Shadow-hand tasks.
+        return SimConfig(
+            sim_freq=120,
+            control_freq=60,
+            gpu_memory_config=GPUMemoryConfig(max_rigid_contact_count=2**22, max_rigid_patch_count=2**20),
+        )
+
+    @property
+    def _default_sensor_configs(self):
+        pose = sapien_utils.look_at([1.3, 0.2, 1.1], [0.5, 0.2, 0.8])
+        return [CameraConfig("base_camera", pose, 128, 128, np.pi / 2, 0.01, 10)]
+
+    @property
+    def _default_human_render_camera_configs(self):
+        pose = sapien_utils.look_at([1.35, 0.2, 1.15], [0.5, 0.2, 0.75])
+        return CameraConfig("render_camera", pose, 512, 512, 1.0, 0.01, 10)
+
+    # ------------------------------------------------------------------ roles
+    @property
+    def dominant(self):
+        return self.agent.agents[0]
+
+    @property
+    def facilitating(self):
+        return self.agent.agents[1]
+
+    def _role(self, role: str):
+        return self.dominant if role == "dominant" else self.facilitating
+
+    # ------------------------------------------------------------------ loading
+    def _load_agent(self, options: dict):
+        # Both roots at the world origin: the base joints then read directly as world coordinates.
+        super()._load_agent(options, [sapien.Pose(), sapien.Pose()])
+        self._action_sizes = spaces.action_sizes(
+            self.space, len(self.dominant.action_joint_names), len(self.facilitating.action_joint_names)
+        )
+
+    def _load_scene(self, options: dict):
+        """Subclasses call this first, then build their objects."""
+        self.ground = build_ground(self.scene)
+        hand_joints = {role: self._role(role).hand_joint_names for role in ROLES}
+        self.grasps = load_grasps(type(self).__module__, self.grasp_seeds, hand_joints)
+
+    # ------------------------------------------------------------------ episodes
+    def _sample_base_poses(self, b: int) -> dict:
+        """role -> (p (b, 3), q (b, 4)): world poses of the hand bases at reset."""
+        raise NotImplementedError
+
+    def _initialize_episode(self, env_idx: torch.Tensor, options: dict):
+        with torch.device(self.device):
+            if not hasattr(self, "_base_target"):
+                self._allocate_targets()
+            for role, (p, q) in self._sample_base_poses(len(env_idx)).items():
+                self._base_target[role][0][env_idx] = p
+                self._base_target[role][1][env_idx] = q
+            self._prev_action[env_idx] = 0.0
+            self.start_in_grasps(self.grasps, env_idx)
+
+    def start_in_grasps(self, grasps: dict, env_idx: torch.Tensor = None):
+        """Put each hand at its base target in its grasp, with its object in the hand, at rest."""
+        env_idx = torch.arange(self.num_envs, device=self.device) if env_idx is None else env_idx
+        b = len(env_idx)
+        with torch.device(self.device):
+            for role in ROLES:
+                agent, grasp = self._role(role), grasps[role]
+                p, q = self._base_target[role][0][env_idx], self._base_target[role][1][env_idx]
+                hand_qpos = torch.tensor([grasp.hand_qpos[j] for j in agent.hand_joint_names]).expand(b, -1)
+                agent.robot.set_qpos(agent.compose_qpos(p, q, hand_qpos))
+                agent.robot.set_qvel(torch.zeros(b, agent.robot.max_dof))
+                self._finger_target[role][env_idx] = torch.tensor(
+                    [grasp.finger_targets.get(j, 0.0) for j in agent.action_joint_names]
+                )
+                obj = torch.tensor(grasp.object_in_base).expand(b, -1)
+                held = getattr(self, f"{role}_object")
+                held.set_pose(Pose.create_from_pq(*se3.pose_mul(p, q, obj[:, :3], obj[:, 3:])))
+                held.set_linear_velocity(torch.zeros(b, 3))
+                held.set_angular_velocity(torch.zeros(b, 3))
+
+    def _allocate_targets(self):
+        n = self.num_envs
+        self._base_target = {r: (torch.zeros(n, 3), torch.zeros(n, 4)) for r in ROLES}
+        self._finger_target = {r: torch.zeros(n, len(self._role(r).action_joint_names)) for r in ROLES}
+        self._prev_action = torch.zeros(n, sum(self._action_sizes.values()))
+        self._finger_limits = {r: self._role(r).finger_target_limits() for r in ROLES}
+
+    # ------------------------------------------------------------------ actions
+    def _step_action(self, action):
+        if action is None:
+            return super()._step_action(None)
+        action = torch.as_tensor(action, dtype=torch.float32, device=self.device)
+        if action.ndim == 1:
+            action = action.unsqueeze(0)
+        if action.shape[-1] != self.single_action_space.shape[0]:
+            raise ValueError(
+                f"action has {action.shape[-1]} entries, space {self.space.name!r} takes {self.single_action_space.shape[0]}"
+            )
+        if torch.isnan(action).any():
+            raise ValueError("action contains NaN")
+        action = action.clamp(-1.0, 1.0)
+        parts = spaces.split_action(action, self._action_sizes)
+        for role in ROLES:
+            if f"{role}_fingers" in parts:
+                low, high = self._finger_limits[role]
+                target = self._finger_target[role] + self.finger_action_scale * parts[f"{role}_fingers"]
+                self._finger_target[role] = torch.maximum(torch.minimum(target, high), low)
+        if "relative_base" in parts:
+            rel = parts["relative_base"]
+            W = split_relative_command(
+                self._P_f(),
+                self._base_pose("dominant"),
+                self.base_position_scale * rel[:, :3],
+                self.base_rotation_scale * rel[:, 3:],
+                self.alpha,
+            )
+            for role, w in zip(ROLES, W):
+                self._base_target[role] = se3.pose_mul(*w, *self._base_target[role])
+        for role in ROLES:
+            if f"{role}_base" in parts:
+                a = parts[f"{role}_base"]
+                p, q = self._base_target[role]
+                dq = se3.axis_angle_to_quaternion(self.base_rotation_scale * a[:, 3:])
+                self._base_target[role] = (p + self.base_position_scale * a[:, :3], se3.quaternion_multiply(dq, q))
+        agent_action = {
+            uid: self._role(role).controller_action(*self._base_target[role], self._finger_target[role])
+            for uid, role in zip(self.agent.agents_dict, ROLES)
+        }
+        super()._step_action(agent_action)
+        self._prev_action = action
+        return action
+
+    # ------------------------------------------------------------------ poses
+    def _base_pose(self, role: str):
+        pose = self._role(role).base_link.pose
+        return pose.p, pose.q
+
+    def _P_f(self):
+        pose = self.facilitating_object.pose
+        return pose.p, pose.q
+
+    # ------------------------------------------------------------------ observations
+    def observation_components(self) -> dict:
+        """Every named quantity a space can observe (see spaces.py for the names)."""
+        out = {}
+        for role in ROLES:
+            agent = self._role(role)
+            out[f"{role}_qpos"] = agent.hand_qpos()
+            if self.obs_joint_velocities:
+                out[f"{role}_qvel"] = agent.hand_qvel()
+            out[f"{role}_base"] = torch.cat(self._base_pose(role), dim=-1)
+            obj = getattr(self, f"{role}_object").pose
+            out[f"{role}_object"] = torch.cat([obj.p, obj.q], dim=-1)
+        P_f = self._P_f()
+        d_obj = self.dominant_object.pose
+        out["dominant_base_in_P_f"] = torch.cat(relative_pose(*P_f, *self._base_pose("dominant")), dim=-1)
+        out["dominant_object_in_P_f"] = torch.cat(relative_pose(*P_f, d_obj.p, d_obj.q), dim=-1)
+        out["facilitating_object_in_facilitating_base"] = torch.cat(
+            relative_pose(*self._base_pose("facilitating"), *P_f), dim=-1
+        )
+        return out
+
+    def _get_obs_agent(self):
+        return dict()
+
+    def _get_obs_extra(self, info: dict):
+        components = self.observation_components()
+        obs = {name: components[name] for name in self.space.observation if name in components}
+        if self.obs_previous_action:
+            obs["prev_action"] = self._prev_action.clone()
+        return obs
+
+    def _get_obs_state_dict(self, info: dict):
+        return self._get_obs_extra(info)
+
+    # ------------------------------------------------------------------ state
+    def get_state_dict(self):
+        state = super().get_state_dict()
+        state["task"] = dict(
+            prev_action=self._prev_action.clone(),
+            **{f"{r}_base_target": torch.cat(self._base_target[r], dim=-1).clone() for r in ROLES},
+            **{f"{r}_finger_target": self._finger_target[r].clone() for r in ROLES},
+        )
+        return state
+
+    def set_state_dict(self, state: dict, env_idx: torch.Tensor = None):
+        task = state.get("task")
+        super().set_state_dict({k: v for k, v in state.items() if k != "task"}, env_idx)
+        if task is None:
+            return
+        idx = slice(None) if env_idx is None else env_idx
+        self._prev_action[idx] = task["prev_action"].to(self.device)
+        for r in ROLES:
+            target = task[f"{r}_base_target"].to(self.device)
+            self._base_target[r][0][idx] = target[:, :3]
+            self._base_target[r][1][idx] = target[:, 3:]
+            self._finger_target[r][idx] = task[f"{r}_finger_target"].to(self.device)
+
+    # ------------------------------------------------------------------ helpers for tasks
+    def held_object_fell(self) -> torch.Tensor:
+        return (self.dominant_object.pose.p[:, 2] < self.fall_height) | (
+            self.facilitating_object.pose.p[:, 2] < self.fall_height
+        )
+
+    def action_penalty(self, action: torch.Tensor) -> torch.Tensor:
+        return (action**2).sum(dim=-1)
+
+
+def _check_kwargs(cls, kwargs: dict):
+    """Unknown env kwargs raise ValueError naming the valid ones (not a TypeError deep in ManiSkill)."""
+    valid = set()
+    for klass in cls.__mro__:
+        if "__init__" in vars(klass):
+            valid |= {
+                name
+                for name, p in inspect.signature(klass.__init__).parameters.items()
+                if p.kind in (p.POSITIONAL_OR_KEYWORD, p.KEYWORD_ONLY) and name != "self"
+            }
+    unknown = sorted(set(kwargs) - valid)
+    if unknown:
+        raise ValueError(f"{cls.__name__} got unknown kwargs {unknown}; valid kwargs are {sorted(valid)}")

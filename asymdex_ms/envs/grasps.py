@@ -1,0 +1,102 @@
+"""The grasps that hold each task's objects when an episode starts, and how they are made.
+
+A task gives a ``GraspSeed`` per role: where its object is put against the open hand and the finger
+targets that close the hand. ``synthesize`` simulates the closing (object weightless, so it is
+not dropped before the fingers meet it), lets gravity act, and stores the settled state: hand
+joint positions, finger targets and the object's pose in the hand base frame. Resets start from
+that state, so a grasp is in contact equilibrium from the first step and holds by friction alone.
+
+Stored next to the task files: ``tasks/grasps/<task module>.json``. Regenerate with
+``python -m asymdex_ms.envs.grasps --env-id BlockInCup-v1`` after changing a hand or an object.
+"""
+import json
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import torch
+import tyro
+
+from mani_skill import logger
+
+GRASP_DIR = Path(__file__).parent / "tasks" / "grasps"
+
+# Closing targets of a Shadow-hand power grasp (rad); joints not named stay at 0.
+POWER_GRASP = dict(
+    FFJ2=1.3, FFJ1=1.2, MFJ2=1.3, MFJ1=1.2, RFJ2=1.3, RFJ1=1.2,
+    LFJ4=0.3, LFJ2=1.3, LFJ1=1.2,
+    THJ4=1.0, THJ3=1.1, THJ2=0.1, THJ1=0.4, THJ0=-0.6,
+)  # fmt: skip
+
+
+@dataclass
+class GraspSeed:
+    object_in_base: list  # p (3) + q (4, wxyz) of the object in the hand base frame
+    close: dict  # actuated joint -> closing target
+
+
+@dataclass
+class Grasp:
+    hand_qpos: dict  # hand joint -> position
+    finger_targets: dict  # actuated joint -> PD target (past contact, so the fingers squeeze)
+    object_in_base: list
+
+
+def grasp_file(task_module: str) -> Path:
+    return GRASP_DIR / f"{task_module.rsplit('.', 1)[-1]}.json"
+
+
+def from_seed(seed: GraspSeed, hand_joints: list) -> Grasp:
+    return Grasp({j: 0.0 for j in hand_joints}, dict(seed.close), list(seed.object_in_base))
+
+
+def load_grasps(task_module: str, seeds: dict, hand_joints: dict) -> dict:
+    """role -> Grasp from the stored file; the raw seeds (open hand) if it does not exist yet."""
+    path = grasp_file(task_module)
+    if not path.exists():
+        logger.warning(f"No stored grasps at {path}; starting from the open-hand seeds (run asymdex_ms.envs.grasps)")
+        return {role: from_seed(seed, hand_joints[role]) for role, seed in seeds.items()}
+    return {role: Grasp(**g) for role, g in json.loads(path.read_text()).items()}
+
+
+def synthesize(env_id: str = "BlockInCup-v1", close_s: float = 0.75, settle_s: float = 0.5) -> Path:
+    """Close each hand on its object from the task's seeds and store the settled grasps."""
+    import gymnasium as gym
+
+    import asymdex_ms  # noqa: F401  (registers the envs)
+    from asymdex_ms.envs.relative_control import relative_pose
+
+    env = gym.make(env_id, space="sym", num_envs=1, sim_backend="cpu")
+    env.reset(seed=0)
+    u = env.unwrapped
+    seeds = {role: from_seed(seed, getattr(u, role).hand_joint_names) for role, seed in u.grasp_seeds.items()}
+    u.start_in_grasps(seeds)
+    objs = {role: getattr(u, f"{role}_object") for role in seeds}
+    closed = {role: u._finger_target[role].clone() for role in seeds}
+    zero = torch.zeros(env.action_space.shape)
+    for obj in objs.values():
+        obj.disable_gravity = True
+    steps = int(close_s * u.control_freq)
+    for i in range(steps):  # close gradually, so the fingers meet the object without knocking it away
+        for role in seeds:
+            u._finger_target[role] = closed[role] * (i + 1) / steps
+        env.step(zero)
+    for obj in objs.values():
+        obj.disable_gravity = False
+    for _ in range(int(settle_s * u.control_freq)):
+        env.step(zero)
+    grasps = {}
+    for role, obj in objs.items():
+        agent = getattr(u, role)
+        base = agent.base_link.pose
+        rel = torch.cat(relative_pose(base.p, base.q, obj.pose.p, obj.pose.q), dim=-1)[0]
+        qpos = dict(zip(agent.hand_joint_names, agent.hand_qpos()[0].tolist()))
+        grasps[role] = asdict(Grasp(qpos, seeds[role].finger_targets, rel.tolist()))
+    path = grasp_file(type(u).__module__)
+    env.close()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(json.dumps(grasps, indent=1))
+    return path
+
+
+if __name__ == "__main__":
+    print("wrote", tyro.cli(synthesize))

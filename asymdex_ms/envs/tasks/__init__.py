@@ -1,0 +1,2 @@
+"""One file per task, each registered with ManiSkill under its env id."""
+from asymdex_ms.envs.tasks.block_in_cup import BlockInCupEnv  # noqa: F401

@@ -1,0 +1,121 @@
+import sapien
+import torch
+
+from mani_skill.utils.building import actors
+from mani_skill.utils.registration import register_env
+
+from asymdex_ms.assets import objects
+from asymdex_ms.envs import se3
+from asymdex_ms.envs.bimanual import BimanualEnv
+from asymdex_ms.envs.grasps import POWER_GRASP, GraspSeed
+
+# Nominal base orientations (wxyz). Hand frame: fingers along +z, palm facing -y, right index side +x.
+# Dominant (right) hand: forearm vertical, fingers down, palm facing +y (the other hand); the
+# "axis along the arm" of the randomized rotation is then the vertical.
+DOMINANT_NOMINAL_Q = [0.0, 1.0, 0.0, 0.0]
+# Facilitating (left) hand: forearm horizontal, fingers toward -y, palm up; the cup stands on the palm.
+FACILITATING_NOMINAL_Q = [0.0, 0.0, 0.7071068, -0.7071068]
+
+
+@register_env("BlockInCup-v1", max_episode_steps=150)
+class BlockInCupEnv(BimanualEnv):
+    """
+    **Task Description:**
+    Two floating Shadow hands hold a 5 cm block (dominant, right hand) and an open cup (facilitating,
+    left hand) in the air, with no table. They must coordinate to put the block into the cup.
+
+    **Randomizations:**
+    - dominant hand base position x ~ U(0.3, 0.7), y ~ U(-0.2, 0.0), z ~ U(0.7, 1.1)
+    - dominant hand base rotated about its forearm axis by U(-1.57, 1.57) rad
+    - facilitating hand base fixed at [0.55, 0.6, 0.8]
+    - block and cup start in their hands' grasps (held by contact and friction only)
+
+    **Success Conditions:**
+    - the block centre is within 0.035 m of the cup centre (only possible with the block inside).
+
+    **Failure:** the block or the cup falls to the ground (episodes also end at the time limit:
+    150 control steps = 2.5 s at 60 Hz, in the range Bi-DexHands uses for its Shadow tasks).
+
+    Objects: block 0.05 m cube, 0.0625 kg; cup outer diameter 0.09 m, inner 0.08 m, height 0.09 m,
+    bottom 0.008 m, concave collision from 30-odd coacd convex parts.
+    """
+
+    block_half_size = 0.025
+    cup_dims = dict(outer_radius=0.045, inner_radius=0.04, height=0.09, bottom=0.008)
+    object_density = 500.0
+    success_distance = 0.035
+    # Reward: a1 exp(-|palm - cup mouth|) - a2 |cup - block| - a3 |a|^2 + a4 success
+    reward_weights = (1.0, 2.0, 0.005, 10.0)
+
+    @classmethod
+    def cup_paths(cls) -> dict:
+        return objects.cup(**cls.cup_dims)
+
+    # Where each object is put against the open hand, and the finger targets that close the grasp
+    # (see asymdex_ms/envs/grasps.py, which turns these into the stored grasps).
+    grasp_seeds = dict(
+        dominant=GraspSeed(
+            object_in_base=[0.0, -0.037, 0.335, 1.0, 0.0, 0.0, 0.0],
+            close=dict(POWER_GRASP),
+        ),
+        facilitating=GraspSeed(
+            # cup axis along the palm normal (the hand's -y), i.e. standing on the palm, mouth up
+            object_in_base=[-0.01, -0.057, 0.335, 0.7071068, 0.7071068, 0.0, 0.0],
+            close=dict(POWER_GRASP),
+        ),
+    )
+
+    def _load_scene(self, options: dict):
+        super()._load_scene(options)
+        paths = self.cup_paths()
+        builder = self.scene.create_actor_builder()
+        builder.add_multiple_convex_collisions_from_file(str(paths["collision"]), density=self.object_density)
+        builder.add_visual_from_file(
+            str(paths["visual"]), material=sapien.render.RenderMaterial(base_color=[0.2, 0.45, 0.85, 1])
+        )
+        builder.initial_pose = sapien.Pose(p=[0.55, 0.45, 0.8])
+        self.cup = builder.build(name="cup")
+        self.block = actors.build_cube(
+            self.scene,
+            half_size=self.block_half_size,
+            color=[0.9, 0.35, 0.1, 1],
+            name="block",
+            initial_pose=sapien.Pose(p=[0.5, 0.1, 0.9]),
+        )
+        self.block.set_mass(self.object_density * (2 * self.block_half_size) ** 3)
+        self.dominant_object, self.facilitating_object = self.block, self.cup
+
+    def _sample_base_poses(self, b: int) -> dict:
+        low, high = torch.tensor([0.3, -0.2, 0.7]), torch.tensor([0.7, 0.0, 1.1])
+        p_d = low + (high - low) * torch.rand(b, 3)
+        roll = (torch.rand(b, 1) * 2 - 1) * 1.57  # about the forearm (local z) axis
+        q_d = se3.quaternion_multiply(
+            torch.tensor(DOMINANT_NOMINAL_Q).expand(b, -1),
+            se3.axis_angle_to_quaternion(roll * torch.tensor([0.0, 0.0, 1.0])),
+        )
+        p_f = torch.tensor([0.55, 0.6, 0.8]).expand(b, -1)
+        q_f = torch.tensor(FACILITATING_NOMINAL_Q).expand(b, -1)
+        return dict(dominant=(p_d, q_d), facilitating=(p_f, q_f))
+
+    def cup_mouth(self) -> torch.Tensor:
+        """World position of the centre of the cup's rim (the cup's +z end)."""
+        pose = self.cup.pose
+        up = torch.tensor([0.0, 0.0, self.cup_dims["height"] / 2], device=self.device).expand(len(pose.p), -1)
+        return pose.p + se3.quaternion_apply(pose.q, up)
+
+    def evaluate(self):
+        distance = torch.linalg.norm(self.block.pose.p - self.cup.pose.p, dim=-1)
+        return dict(success=distance < self.success_distance, fail=self.held_object_fell(), block_cup_distance=distance)
+
+    def compute_dense_reward(self, obs, action, info):
+        a1, a2, a3, a4 = self.reward_weights
+        palm_mouth = torch.linalg.norm(self.dominant.palm_link.pose.p - self.cup_mouth(), dim=-1)
+        return (
+            a1 * torch.exp(-palm_mouth)
+            - a2 * info["block_cup_distance"]
+            - a3 * self.action_penalty(action)
+            + a4 * info["success"].float()
+        )
+
+    def compute_normalized_dense_reward(self, obs, action, info):
+        return self.compute_dense_reward(obs, action, info) / (self.reward_weights[0] + self.reward_weights[3])
