@@ -4,73 +4,70 @@ A floating base is three prismatic joints (world x, y, z) followed by FOUR revol
 local axes z, x, y, z, all through the base origin. Three revolute joints (Euler angles) lose a
 rotational degree of freedom when the middle one reaches +-90 deg, so a base driven by them
 cannot follow some small rotations (gimbal lock). With a fourth, redundant joint, the controller
-solves the orientation by damped least squares and uses the redundancy to climb the wrist's
-manipulability, which keeps it away from singular configurations: every orientation is reachable
-and tracked smoothly. All functions are batched over environments.
+solves the orientation by damped least squares and moves along the chain's null space towards
+higher manipulability, which keeps it away from singular configurations: every orientation is
+reachable and tracked smoothly. All functions are batched over environments and cheap (a few
+dozen small tensor ops), since they run every control step.
 """
 import torch
 
-from mani_skill.utils.geometry.rotation_conversions import (
-    axis_angle_to_matrix,
-    matrix_to_euler_angles,
-    matrix_to_quaternion,
-    quaternion_to_matrix,
-)
-
 from asymdex_ms.envs import se3
 
-AXES = torch.eye(3)[[2, 0, 1, 2]]  # local axes of the four revolute joints: z, x, y, z
+
+def _rotations(q_rot: torch.Tensor) -> torch.Tensor:
+    """(N, 4) joint angles -> (N, 4, 3, 3) rotations about the joints' local axes z, x, y, z."""
+    c, s = q_rot.cos(), q_rot.sin()
+    o, i = torch.zeros_like(c[:, 0]), torch.ones_like(c[:, 0])
+    rz = lambda k: [c[:, k], -s[:, k], o, s[:, k], c[:, k], o, o, o, i]  # noqa: E731
+    rx = [i, o, o, o, c[:, 1], -s[:, 1], o, s[:, 1], c[:, 1]]
+    ry = [c[:, 2], o, s[:, 2], o, i, o, -s[:, 2], o, c[:, 2]]
+    return torch.stack([torch.stack(m, -1) for m in (rz(0), rx, ry, rz(3))], 1).view(-1, 4, 3, 3)
 
 
 def wrist_frames(q_rot: torch.Tensor):
-    """World rotations after each revolute joint and the world axis of each joint.
+    """Base rotation (N, 3, 3) and angular Jacobian (N, 3, 4): the world axis of each joint."""
+    r = _rotations(q_rot)
+    r12 = r[:, 0] @ r[:, 1]
+    r123 = r12 @ r[:, 2]
+    axes = torch.stack([r[:, 0, :, 2], r[:, 0, :, 0], r12[:, :, 1], r123[:, :, 2]], -1)
+    return r123 @ r[:, 3], axes
 
-    q_rot: (N, 4) -> (R (N, 3, 3) final rotation, axes (N, 3, 4) world joint axes).
+
+def manipulability(J: torch.Tensor) -> torch.Tensor:
+    """det(J J^T); 0 at a singularity."""
+    return torch.linalg.det(J @ J.transpose(1, 2))
+
+
+def solve_wrist(q_rot, target_q, iters: int = 1, damping: float = 0.05, gain: float = 0.3, max_null_step: float = 0.05):
+    """Revolute joint targets (N, 4) near ``q_rot`` that turn the base towards orientation ``target_q``.
+
+    One damped-least-squares step per iteration; called every control step from the measured joints,
+    so the base converges on the target over a few steps (rate-limited actions keep errors small).
+    The null-space step is capped (rad per call): joints moving fast in opposite directions would
+    cancel only if the PD drives tracked them perfectly, so it is kept slow.
     """
-    R = torch.eye(3, dtype=q_rot.dtype, device=q_rot.device).expand(len(q_rot), 3, 3)
-    axes = []
-    local = AXES.to(q_rot)
-    for i in range(4):
-        axes.append(R @ local[i])
-        R = R @ axis_angle_to_matrix(local[i] * q_rot[:, i : i + 1])
-    return R, torch.stack(axes, dim=-1)
-
-
-def manipulability(axes: torch.Tensor) -> torch.Tensor:
-    """det(J J^T) of the angular Jacobian J = the joints' world axes; 0 at a singularity."""
-    return torch.linalg.det(axes @ axes.transpose(1, 2))
-
-
-def solve_wrist(q_rot: torch.Tensor, target_q: torch.Tensor, iters: int = 3, damping: float = 0.05):
-    """Revolute joint targets (N, 4) near ``q_rot`` that put the base at orientation ``target_q``."""
-    target_R = quaternion_to_matrix(target_q)
+    target_R = se3.quaternion_to_matrix(target_q)
     eye3 = torch.eye(3, dtype=q_rot.dtype, device=q_rot.device)
-    eye4 = torch.eye(4, dtype=q_rot.dtype, device=q_rot.device)
-    q = q_rot.clone()
+    q = q_rot
     for _ in range(iters):
         R, J = wrist_frames(q)
-        err = se3.rotation_error(matrix_to_quaternion(target_R), matrix_to_quaternion(R))
+        err = se3.rotation_vector(target_R @ R.transpose(1, 2))
         JJt = J @ J.transpose(1, 2)
-        J_pinv = J.transpose(1, 2) @ torch.linalg.inv(JJt + damping**2 * eye3)
-        dq = (J_pinv @ err.unsqueeze(-1)).squeeze(-1)
-        # Null-space motion up the manipulability gradient (finite differences, 4 evaluations).
+        dq = (J.transpose(1, 2) @ torch.linalg.solve(JJt + damping**2 * eye3, err.unsqueeze(-1))).squeeze(-1)
+        # Null space of J (one direction: the cofactors), stepped up the manipulability gradient.
+        minors = torch.stack([J[:, :, [1, 2, 3]], J[:, :, [0, 2, 3]], J[:, :, [0, 1, 3]], J[:, :, [0, 1, 2]]], 1)
+        n = torch.linalg.det(minors) * torch.tensor([1.0, -1.0, 1.0, -1.0]).to(q)
+        n = n / n.norm(dim=-1, keepdim=True).clamp_min(1e-6)
         h = 1e-3
-        w0 = manipulability(J)
-        grad = torch.stack(
-            [(manipulability(wrist_frames(q + h * eye4[i])[1]) - w0) / h for i in range(4)], dim=-1
-        )
-        null = eye4 - J_pinv @ J
-        dq = dq + 0.1 * (null @ grad.unsqueeze(-1)).squeeze(-1)
-        q = q + dq
+        slope = (manipulability(wrist_frames(q + h * n)[1]) - manipulability(J)) / h
+        q = q + dq + (gain * slope).clamp(-max_null_step, max_null_step).unsqueeze(-1) * n
     return q
 
 
 def initial_wrist(target_q: torch.Tensor) -> torch.Tensor:
-    """Revolute joint values for an orientation, for resets: Z-X-Y Euler angles, 4th joint 0,
-    then polished away from singularities by ``solve_wrist``."""
-    euler = matrix_to_euler_angles(quaternion_to_matrix(target_q), "ZXY")
-    q = torch.cat([euler, torch.zeros_like(euler[:, :1])], dim=-1)
-    return solve_wrist(q, target_q, iters=5)
+    """Revolute joint values for an orientation, for resets: solved from the zero configuration."""
+    q = torch.zeros(len(target_q), 4, dtype=target_q.dtype, device=target_q.device)
+    return solve_wrist(q, target_q, iters=30, max_null_step=0.2)
 
 
 def base_joint_targets(q_root: torch.Tensor, target_p: torch.Tensor, target_q: torch.Tensor):

@@ -170,10 +170,14 @@ class ShadowHand(BaseAgent):
         qpos[:, self.hand_qpos_index] = hand_qpos
         return qpos
 
-    def controller_action(self, base_p, base_q, finger_targets) -> torch.Tensor:
-        """Agent action (N, 27) that drives the base to (base_p, base_q) and the fingers to their targets."""
-        root = self.robot.get_qpos()[:, self.root_qpos_index]
-        return torch.cat([floating_base.base_joint_targets(root, base_p, base_q), finger_targets], dim=-1)
+    def controller_action(self, base_joint_target, base_p, base_q, finger_targets):
+        """Agent action (N, 27) driving the base to (base_p, base_q) and the fingers to their targets.
+
+        The base joint targets are solved from the previous ones (not from the measured joints), so
+        the redundant wrist joints stay anchored and move smoothly. Returns (action, new base joint targets).
+        """
+        base = floating_base.base_joint_targets(base_joint_target, base_p, base_q)
+        return torch.cat([base, finger_targets], dim=-1), base
 
 
 @register_agent()

@@ -130,7 +130,9 @@ class BimanualEnv(BaseEnv):
                 agent, grasp = self._role(role), grasps[role]
                 p, q = self._base_target[role][0][env_idx], self._base_target[role][1][env_idx]
                 hand_qpos = torch.tensor([grasp.hand_qpos[j] for j in agent.hand_joint_names]).expand(b, -1)
-                agent.robot.set_qpos(agent.compose_qpos(p, q, hand_qpos))
+                qpos = agent.compose_qpos(p, q, hand_qpos)
+                agent.robot.set_qpos(qpos)
+                self._base_joint_target[role][env_idx] = qpos[:, agent.root_qpos_index]
                 agent.robot.set_qvel(torch.zeros(b, agent.robot.max_dof))
                 self._finger_target[role][env_idx] = torch.tensor(
                     [grasp.finger_targets.get(j, 0.0) for j in agent.action_joint_names]
@@ -144,6 +146,7 @@ class BimanualEnv(BaseEnv):
     def _allocate_targets(self):
         n = self.num_envs
         self._base_target = {r: (torch.zeros(n, 3), torch.zeros(n, 4)) for r in ROLES}
+        self._base_joint_target = {r: torch.zeros(n, len(self._role(r).root_joint_names)) for r in ROLES}
         self._finger_target = {r: torch.zeros(n, len(self._role(r).action_joint_names)) for r in ROLES}
         self._prev_action = torch.zeros(n, sum(self._action_sizes.values()))
         self._finger_limits = {r: self._role(r).finger_target_limits() for r in ROLES}
@@ -185,10 +188,11 @@ class BimanualEnv(BaseEnv):
                 p, q = self._base_target[role]
                 dq = se3.axis_angle_to_quaternion(self.base_rotation_scale * a[:, 3:])
                 self._base_target[role] = (p + self.base_position_scale * a[:, :3], se3.quaternion_multiply(dq, q))
-        agent_action = {
-            uid: self._role(role).controller_action(*self._base_target[role], self._finger_target[role])
-            for uid, role in zip(self.agent.agents_dict, ROLES)
-        }
+        agent_action = {}
+        for uid, role in zip(self.agent.agents_dict, ROLES):
+            agent_action[uid], self._base_joint_target[role] = self._role(role).controller_action(
+                self._base_joint_target[role], *self._base_target[role], self._finger_target[role]
+            )
         super()._step_action(agent_action)
         self._prev_action = action
         return action
@@ -242,6 +246,7 @@ class BimanualEnv(BaseEnv):
         state["task"] = dict(
             prev_action=self._prev_action.clone(),
             **{f"{r}_base_target": torch.cat(self._base_target[r], dim=-1).clone() for r in ROLES},
+            **{f"{r}_base_joint_target": self._base_joint_target[r].clone() for r in ROLES},
             **{f"{r}_finger_target": self._finger_target[r].clone() for r in ROLES},
         )
         return state
@@ -258,6 +263,7 @@ class BimanualEnv(BaseEnv):
             self._base_target[r][0][idx] = target[:, :3]
             self._base_target[r][1][idx] = target[:, 3:]
             self._finger_target[r][idx] = task[f"{r}_finger_target"].to(self.device)
+            self._base_joint_target[r][idx] = task[f"{r}_base_joint_target"].to(self.device)
 
     # ------------------------------------------------------------------ helpers for tasks
     def held_object_fell(self) -> torch.Tensor:

@@ -2,16 +2,38 @@
 
 Poses are passed as (p, q) pairs of shape (N, 3) and (N, 4). The log/exp maps give a proper
 difference of two poses (no Euler-angle subtraction) and let a displacement be scaled (``power``).
+These run every control step, so each is a handful of tensor ops: the quaternion product and the
+quaternion -> matrix map are single einsums with constant tensors.
 """
 import torch
 
-from mani_skill.utils.geometry.rotation_conversions import (
-    axis_angle_to_quaternion,
-    quaternion_apply,
-    quaternion_invert,
-    quaternion_multiply,
-    quaternion_to_axis_angle,
-)
+
+def _hamilton() -> torch.Tensor:
+    """H[i, j, k]: (a * b)_k = sum_ij a_i b_j H[i, j, k], from a * b = (wa wb - ua.ub, wa ub + wb ua + ua x ub)."""
+    H = torch.zeros(4, 4, 4)
+    for i in range(4):
+        for j in range(4):
+            a, b = torch.eye(4)[i], torch.eye(4)[j]
+            H[i, j, 0] = a[0] * b[0] - a[1:] @ b[1:]
+            H[i, j, 1:] = a[0] * b[1:] + b[0] * a[1:] + torch.linalg.cross(a[1:], b[1:])
+    return H
+
+
+def _rotation_basis() -> torch.Tensor:
+    """C[a, b, i, j]: R_ij = sum_ab q_a q_b C[a, b, i, j] for a unit quaternion q."""
+    C = torch.zeros(4, 4, 3, 3)
+    for a in range(4):
+        e = torch.zeros(4)
+        e[a] = 1
+        for b in range(4):
+            f = torch.zeros(4)
+            f[b] = 1
+            # R(q) = (w^2 - |u|^2) I + 2 u u^T + 2 w [u]x, bilinear in q
+            w1, u1, w2, u2 = e[0], e[1:], f[0], f[1:]
+            C[a, b] = (w1 * w2 - u1 @ u2) * torch.eye(3) + (torch.outer(u1, u2) + torch.outer(u2, u1)) + (
+                w1 * skew(u2[None])[0] + w2 * skew(u1[None])[0]
+            )
+    return C
 
 
 def skew(w: torch.Tensor) -> torch.Tensor:
@@ -22,16 +44,68 @@ def skew(w: torch.Tensor) -> torch.Tensor:
     ).view(-1, 3, 3)
 
 
+_H = _hamilton()
+_C = _rotation_basis()
+_CONJ = torch.tensor([1.0, -1.0, -1.0, -1.0])
+
+
+def quaternion_multiply(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
+    return torch.einsum("ni,nj,ijk->nk", a, b, _H.to(a))
+
+
+def quaternion_invert(q: torch.Tensor) -> torch.Tensor:
+    return q * _CONJ.to(q)
+
+
+def quaternion_to_matrix(q: torch.Tensor) -> torch.Tensor:
+    return torch.einsum("na,nb,abij->nij", q, q, _C.to(q))
+
+
+def quaternion_apply(q: torch.Tensor, v: torch.Tensor) -> torch.Tensor:
+    return (quaternion_to_matrix(q) @ v.unsqueeze(-1)).squeeze(-1)
+
+
+def axis_angle_to_quaternion(w: torch.Tensor) -> torch.Tensor:
+    angle = w.norm(dim=-1, keepdim=True)
+    small = angle < 1e-6
+    k = torch.where(small, 0.5 - angle**2 / 48, torch.sin(angle / 2) / torch.where(small, 1.0, angle))
+    return torch.cat([torch.cos(angle / 2), w * k], dim=-1)
+
+
+def axis_angle(q: torch.Tensor) -> torch.Tensor:
+    """Quaternion -> rotation vector of the shortest rotation (angle in [0, pi])."""
+    q = torch.where(q[..., :1] < 0, -q, q)
+    s = q[..., 1:].norm(dim=-1, keepdim=True)
+    angle = 2 * torch.atan2(s, q[..., :1])
+    small = s < 1e-7
+    return q[..., 1:] * torch.where(small, 2.0, angle / torch.where(small, 1.0, s))
+
+
+def rotation_vector(R: torch.Tensor) -> torch.Tensor:
+    """Rotation matrices (N, 3, 3) -> rotation vectors (N, 3), angle in [0, pi]."""
+    v = torch.stack([R[:, 2, 1] - R[:, 1, 2], R[:, 0, 2] - R[:, 2, 0], R[:, 1, 0] - R[:, 0, 1]], -1) / 2  # sin(a) axis
+    s = v.norm(dim=-1, keepdim=True)
+    cos = ((R.diagonal(dim1=1, dim2=2).sum(-1, keepdim=True) - 1) / 2).clamp(-1, 1)
+    angle = torch.atan2(s, cos)
+    # Near pi, sin(a) -> 0 and v loses the axis: read it from the symmetric part, (R + R^T)/2 = cos I + (1 - cos) a a^T.
+    aaT = ((R + R.transpose(1, 2)) / 2 - cos.unsqueeze(-1) * torch.eye(3).to(R)) / (1 - cos).clamp_min(1e-6).unsqueeze(-1)
+    k = aaT.diagonal(dim1=1, dim2=2).argmax(-1)
+    col = aaT[torch.arange(len(R), device=R.device), :, k]
+    axis_pi = col / col.norm(dim=-1, keepdim=True).clamp_min(1e-9)
+    axis_pi = torch.where((axis_pi * v).sum(-1, keepdim=True) < 0, -axis_pi, axis_pi)
+    axis = torch.where(cos < -0.9, axis_pi, v / s.clamp_min(1e-12))
+    return torch.where((s < 1e-7) & (cos > 0), v, axis * angle)
+
+
 def _left_jacobian(w: torch.Tensor) -> torch.Tensor:
     """SO(3) left Jacobian V(w), which maps a twist's linear part to the translation of exp(twist)."""
     theta = w.norm(dim=-1, keepdim=True).unsqueeze(-1)
-    small = theta < 1e-6
-    t = torch.where(small, torch.ones_like(theta), theta)
+    small = theta < 1e-4
+    t = torch.where(small, 1.0, theta)
     a = torch.where(small, 0.5 - theta**2 / 24, (1 - torch.cos(t)) / t**2)
     b = torch.where(small, 1.0 / 6 - theta**2 / 120, (t - torch.sin(t)) / t**3)
     W = skew(w)
-    eye = torch.eye(3, device=w.device, dtype=w.dtype).expand_as(W)
-    return eye + a * W + b * (W @ W)
+    return torch.eye(3, device=w.device, dtype=w.dtype) + a * W + b * (W @ W)
 
 
 def pose_mul(p1, q1, p2, q2):
@@ -42,11 +116,6 @@ def pose_mul(p1, q1, p2, q2):
 def pose_inv(p, q):
     qi = quaternion_invert(q)
     return -quaternion_apply(qi, p), qi
-
-
-def axis_angle(q: torch.Tensor) -> torch.Tensor:
-    """Quaternion -> rotation vector of the shortest rotation (angle in [0, pi])."""
-    return quaternion_to_axis_angle(torch.where(q[..., :1] < 0, -q, q))
 
 
 def log(p: torch.Tensor, q: torch.Tensor) -> torch.Tensor:

@@ -55,8 +55,12 @@ class BlockInCupEnv(BimanualEnv):
     # (see asymdex_ms/envs/grasps.py, which turns these into the stored grasps).
     grasp_seeds = dict(
         dominant=GraspSeed(
+            # the block against the palm, proximal phalanges folded under it, the thumb across it
             object_in_base=[0.0, -0.037, 0.335, 1.0, 0.0, 0.0, 0.0],
-            close=dict(POWER_GRASP),
+            close=dict(
+                FFJ2=1.57, FFJ1=0.6, MFJ2=1.57, MFJ1=0.6, RFJ2=1.57, RFJ1=0.6, LFJ4=0.3, LFJ2=1.57, LFJ1=0.6,
+                THJ4=1.2, THJ3=1.2, THJ2=0.2, THJ1=0.5, THJ0=-0.3,
+            ),
         ),
         facilitating=GraspSeed(
             # cup axis along the palm normal (the hand's -y), i.e. standing on the palm, mouth up

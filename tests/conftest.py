@@ -1,0 +1,25 @@
+import gymnasium as gym
+import pytest
+
+import asymdex_ms  # noqa: F401  (registers the envs)
+
+
+def make(env_id="BlockInCup-v1", **kwargs):
+    kwargs.setdefault("num_envs", 1)
+    kwargs.setdefault("sim_backend", "cpu")
+    return gym.make(env_id, **kwargs)
+
+
+@pytest.fixture(scope="module")
+def env_factory():
+    """Make envs and close them when the module's tests are done."""
+    made = []
+
+    def factory(env_id="BlockInCup-v1", **kwargs):
+        env = make(env_id, **kwargs)
+        made.append(env)
+        return env
+
+    yield factory
+    for env in made:
+        env.close()

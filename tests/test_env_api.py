@@ -1,0 +1,152 @@
+"""BlockInCup-v1 behaves like a ManiSkill task: spaces, obs modes, determinism, state, errors."""
+import numpy as np
+import pytest
+import torch
+
+from conftest import make
+
+from asymdex_ms.envs.spaces import SPACES
+
+PAPER_DIMS = {"sym": (176, 52), "asym": (108, 32), "rel": (163, 46), "asymdex": (88, 26)}
+
+
+@pytest.mark.parametrize("space", list(PAPER_DIMS))
+def test_paper_dimensions(env_factory, space):
+    env = env_factory(space=space)
+    obs, _ = env.reset(seed=0)
+    assert (obs.shape[-1], env.action_space.shape[-1]) == PAPER_DIMS[space]
+    assert env.unwrapped.single_action_space.shape == (PAPER_DIMS[space][1],)
+
+
+@pytest.mark.parametrize("space", list(PAPER_DIMS))
+def test_state_dict_names_the_flat_state(env_factory, space):
+    flat = env_factory(space=space)
+    named = env_factory(space=space, obs_mode="state_dict")
+    obs, _ = flat.reset(seed=3)
+    obs_dict, _ = named.reset(seed=3)
+    expected = list(SPACES[space].observation) + ["prev_action"]
+    assert list(obs_dict) == expected
+    assert torch.allclose(torch.cat(list(obs_dict.values()), dim=-1), obs)
+
+
+def test_roles_are_exposed(env_factory):
+    u = env_factory().unwrapped
+    assert u.dominant.uid == "shadow_hand_right" and u.facilitating.uid == "shadow_hand_left"
+    assert u.dominant_object is u.block and u.facilitating_object is u.cup
+    assert u.dominant.base_link.name.endswith("forearm")
+
+
+def test_asymdex_observation_is_relative_to_P_f(env_factory):
+    env = env_factory(obs_mode="state_dict")
+    obs, _ = env.reset(seed=1)
+    u = env.unwrapped
+    P_f = u.cup.pose
+    base = u.dominant.base_link.pose
+    world = (P_f * _pose_from(obs["dominant_base_in_P_f"])).p
+    assert torch.allclose(world, base.p, atol=1e-5)
+
+
+def _pose_from(x):
+    from mani_skill.utils.structs.pose import Pose
+
+    return Pose.create_from_pq(x[:, :3], x[:, 3:])
+
+
+@pytest.mark.parametrize("obs_mode", ["rgb", "rgbd"])
+def test_camera_observations(env_factory, obs_mode):
+    env = env_factory(obs_mode=obs_mode)
+    obs, _ = env.reset(seed=0)
+    camera = obs["sensor_data"]["base_camera"]
+    assert camera["rgb"].shape == (1, 128, 128, 3)
+    assert camera["rgb"].float().std() > 5  # a real image, not a blank one
+    if obs_mode == "rgbd":
+        assert camera["depth"].shape == (1, 128, 128, 1)
+    obs, *_ = env.step(torch.zeros(env.action_space.shape))
+    assert obs["extra"]["dominant_qpos"].shape == (1, 24)
+
+
+def test_render_rgb_array(env_factory):
+    env = env_factory(render_mode="rgb_array")
+    env.reset(seed=0)
+    frame = env.render()
+    assert frame.shape == (1, 512, 512, 3) and frame.float().std() > 5
+
+
+def _rollout(env, seed, steps=15):
+    obs, _ = env.reset(seed=seed)
+    g = torch.Generator().manual_seed(seed)
+    out = [obs]
+    for _ in range(steps):
+        obs, *_ = env.step(torch.rand(env.action_space.shape, generator=g) * 2 - 1)
+        out.append(obs)
+    return torch.stack(out)
+
+
+def test_seeded_reset_is_deterministic(env_factory):
+    """Same seed: the same start state; and from a fresh env, the same trajectory, bit for bit.
+    (Within one env, PhysX keeps contact caches across resets, so later steps may differ slightly.)"""
+    env = env_factory(space="sym")
+    a = _rollout(env, 7)
+    assert torch.equal(env.reset(seed=7)[0], a[0])
+    assert torch.equal(_rollout(env_factory(space="sym"), 7), a)
+    assert not torch.allclose(_rollout(env, 8)[0], a[0])
+
+
+def test_state_round_trip(env_factory):
+    env = env_factory(space="asymdex")
+    _rollout(env, 5, steps=5)
+    state = env.unwrapped.get_state_dict()
+    obs_then = env.unwrapped.get_obs()
+    for _ in range(5):
+        env.step(torch.rand(env.action_space.shape) * 2 - 1)
+    env.unwrapped.set_state_dict(state)
+    assert torch.allclose(env.unwrapped.get_obs(), obs_then, atol=1e-5)
+    # and the restored env continues exactly like the original did
+    a = torch.full(env.action_space.shape, 0.3)
+    env.unwrapped.set_state_dict(state)
+    first, *_ = env.step(a)
+    env.unwrapped.set_state_dict(state)
+    second, *_ = env.step(a)
+    assert torch.allclose(first, second, atol=1e-5)
+
+
+def test_first_steps_are_calm(env_factory):
+    """Nothing starts intersecting: with zero actions the hands and objects barely move."""
+    env = env_factory(space="sym")
+    for seed in range(3):
+        obs0, _ = env.reset(seed=seed)
+        for _ in range(10):
+            obs, *_ = env.step(torch.zeros(env.action_space.shape))
+        assert torch.isfinite(obs).all()
+        u = env.unwrapped
+        assert u.block.linear_velocity.norm() < 0.05 and u.cup.linear_velocity.norm() < 0.05
+
+
+def test_nan_action_raises(env_factory):
+    env = env_factory()
+    env.reset(seed=0)
+    action = torch.zeros(env.action_space.shape)
+    action[0, 3] = float("nan")
+    with pytest.raises(ValueError, match="NaN"):
+        env.step(action)
+
+
+def test_wrong_action_size_raises(env_factory):
+    env = env_factory(space="asymdex")
+    env.reset(seed=0)
+    with pytest.raises(ValueError, match="26"):
+        env.step(np.zeros(52))
+
+
+@pytest.mark.parametrize(
+    "kwargs, message",
+    [
+        (dict(space="both"), "valid spaces are \\['asym', 'asymdex', 'rel', 'sym'\\]"),
+        (dict(alpha=1.5), "alpha must be in \\[0, 1\\]"),
+        (dict(alpha=-0.1), "alpha must be in \\[0, 1\\]"),
+        (dict(colour="red"), "unknown kwargs \\['colour'\\]; valid kwargs are .*'alpha'.*'space'"),
+    ],
+)
+def test_bad_kwargs_raise(kwargs, message):
+    with pytest.raises(ValueError, match=message):
+        make(**kwargs)

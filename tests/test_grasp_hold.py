@@ -1,0 +1,58 @@
+"""Both start grasps hold by contact and friction alone while the hand bases move.
+
+Each base follows a random smooth trajectory for 3 s (sums of sinusoids: up to ~0.08 m and
+~0.4 rad excursions, ~0.5 m/s) with zero finger actions; the held object's pose in its hand's
+base frame may drift by at most 1 cm and 5 degrees.
+"""
+import math
+
+import pytest
+import torch
+
+from asymdex_ms.envs import se3
+from asymdex_ms.envs.bimanual import ROLES
+from asymdex_ms.envs.relative_control import relative_pose
+
+SECONDS, POSITION_AMPLITUDE, ROTATION_AMPLITUDE = 3.0, 0.08, 0.4
+
+
+def held_drift(env, seed):
+    env.reset(seed=seed)
+    u = env.unwrapped
+    sizes = u._action_sizes
+    g = torch.Generator().manual_seed(seed)
+    freqs = 0.3 + 0.7 * torch.rand(2, 2, 6, generator=g)  # role, two sinusoids, 6 axes (Hz)
+    phases = 2 * math.pi * torch.rand(2, 2, 6, generator=g)
+
+    def in_hand(role):
+        base, obj = getattr(u, role).base_link.pose, getattr(u, f"{role}_object").pose
+        return relative_pose(base.p, base.q, obj.p, obj.q)
+
+    start = {role: in_hand(role) for role in ROLES}
+    worst = {role: [0.0, 0.0] for role in ROLES}
+    dt = 1.0 / u.control_freq
+    for i in range(int(SECONDS * u.control_freq)):
+        parts = {name: torch.zeros(1, size) for name, size in sizes.items()}
+        for k, role in enumerate(ROLES):
+            w = 2 * math.pi * freqs[k]
+            velocity = (w * torch.cos(w * i * dt + phases[k])).sum(0) / 2  # of a unit-amplitude motion
+            parts[f"{role}_base"][0, :3] = velocity[:3] * POSITION_AMPLITUDE * dt / u.base_position_scale
+            parts[f"{role}_base"][0, 3:] = velocity[3:] * ROTATION_AMPLITUDE * dt / u.base_rotation_scale
+        env.step(torch.cat(list(parts.values()), dim=-1))
+        for role in ROLES:
+            p, q = in_hand(role)
+            worst[role][0] = max(worst[role][0], (p - start[role][0]).norm().item())
+            worst[role][1] = max(worst[role][1], math.degrees(se3.rotation_error(q, start[role][1]).norm().item()))
+    return worst
+
+
+@pytest.mark.parametrize("seed", [0, 1])
+def test_grasps_hold_while_the_bases_move(env_factory, seed):
+    env = env_factory(space="sym")
+    worst = held_drift(env, seed)
+    u = env.unwrapped
+    moved = (u.dominant.base_link.pose.p - u._base_target["dominant"][0]).norm()
+    print({role: f"{d * 100:.2f} cm, {a:.2f} deg" for role, (d, a) in worst.items()})
+    for role, (distance, angle) in worst.items():
+        assert distance < 0.01 and angle < 5.0, (role, distance, angle)
+    assert moved < 0.02  # the base really followed its (moving) target

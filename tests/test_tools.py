@@ -1,0 +1,44 @@
+"""Video export, the benchmark, and ManiSkill's own tools run on our env ids."""
+import subprocess
+import sys
+
+import imageio.v3 as iio
+import numpy as np
+
+from asymdex_ms import bench, render
+
+
+def test_render_writes_a_real_video(tmp_path):
+    out = tmp_path / "clip.mp4"
+    summary = render.record(render.Args(out=out, steps=12))
+    frames = iio.imread(out)
+    assert frames.shape == (13, 512, 512, 3)
+    assert frames.std() > 10  # not blank
+    assert np.abs(frames[-1].astype(float) - frames[0]).mean() > 0.1  # the scene moved
+    assert summary["frames"] == 13
+
+
+def test_bench_reports_each_space():
+    rows = bench.main(bench.Args(steps=5, spaces=["asymdex", "sym"]))
+    assert [r["space"] for r in rows] == ["asymdex", "sym"]
+    assert all(r["steps_per_s"] > 0 and 0 < r["physx_share"] < 1 for r in rows)
+
+
+def _run(*args, timeout=600):
+    result = subprocess.run(
+        [sys.executable, "-m", "asymdex_ms.run", *args], capture_output=True, text=True, timeout=timeout
+    )
+    assert result.returncode == 0, result.stdout[-2000:] + result.stderr[-4000:]
+    return result.stdout
+
+
+def test_maniskill_random_action_demo():
+    out = _run("mani_skill.examples.demo_random_action", "-e", "BlockInCup-v1", "--quiet", "-s", "0")
+    assert "Traceback" not in out
+
+
+def test_maniskill_benchmark_cpu_sim():
+    out = _run(
+        "mani_skill.examples.benchmarking.gpu_sim", "-e", "BlockInCup-v1", "--cpu-sim", "-n", "1", "-c", "pd_joint_pos"
+    )
+    assert "env.step" in out and "steps/s" in out.lower().replace(" ", "")
