@@ -2,6 +2,7 @@
 # One-command setup: virtual environment, package, Vulkan driver, assets.
 #
 #   bash scripts/setup.sh          # set up (safe to run again: it changes only what is missing)
+#   bash scripts/setup.sh --demo   # ... then run the main job on a small default (see README)
 #   bash scripts/setup.sh --test   # ... then run the test suite
 #
 # Environment: PYTHON picks the interpreter for a new .venv (default: python3).
@@ -9,10 +10,12 @@ set -euo pipefail
 
 cd "$(dirname "$0")/.."
 RUN_TESTS=0
+RUN_DEMO=0
 for arg in "$@"; do
     case "$arg" in
         --test) RUN_TESTS=1 ;;
-        *) echo "usage: bash scripts/setup.sh [--test]" >&2; exit 2 ;;
+        --demo) RUN_DEMO=1 ;;
+        *) echo "usage: bash scripts/setup.sh [--demo] [--test]" >&2; exit 2 ;;
     esac
 done
 
@@ -102,12 +105,8 @@ if ! "$PY" asymdex_ms/vulkan_check.py; then
 fi
 
 # --- 5. assets -------------------------------------------------------------------------
-if [ -f asymdex_ms/assets/__main__.py ] || [ -f asymdex_ms/assets.py ]; then
-    say "building assets (python -m asymdex_ms.assets)"
-    "$PY" -m asymdex_ms.assets
-else
-    say "asymdex_ms.assets has no entry point yet: skipping assets"
-fi
+say "building assets (python -m asymdex_ms.assets)"
+"$PY" -m asymdex_ms.assets
 
 # --- 6. tests ------------------------------------------------------------------------
 if [ "$RUN_TESTS" = 1 ]; then
@@ -119,5 +118,10 @@ if [ "$RUN_TESTS" = 1 ]; then
         5) die "pytest collected no tests: that counts as a failure" ;;
         *) die "tests failed (pytest exit code $rc)" ;;
     esac
+fi
+# --- 7. the main job, small default ----------------------------------------------------
+if [ "$RUN_DEMO" = 1 ]; then
+    say "rendering BlockInCup-v1 off-screen (python -m asymdex_ms.render)"
+    "$PY" -m asymdex_ms.render --env-id BlockInCup-v1 --out videos/BlockInCup-v1.mp4
 fi
 say "done"

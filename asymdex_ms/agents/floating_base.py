@@ -14,6 +14,9 @@ import torch
 from asymdex_ms.envs import se3
 
 
+_COFACTOR_SIGNS = torch.tensor([1.0, -1.0, 1.0, -1.0])
+
+
 def _rotations(q_rot: torch.Tensor) -> torch.Tensor:
     """(N, 4) joint angles -> (N, 4, 3, 3) rotations about the joints' local axes z, x, y, z."""
     c, s = q_rot.cos(), q_rot.sin()
@@ -56,7 +59,7 @@ def solve_wrist(q_rot, target_q, iters: int = 1, damping: float = 0.05, gain: fl
         dq = (J.transpose(1, 2) @ torch.linalg.solve(JJt + damping**2 * eye3, err.unsqueeze(-1))).squeeze(-1)
         # Null space of J (one direction: the cofactors), stepped up the manipulability gradient.
         minors = torch.stack([J[:, :, [1, 2, 3]], J[:, :, [0, 2, 3]], J[:, :, [0, 1, 3]], J[:, :, [0, 1, 2]]], 1)
-        n = torch.linalg.det(minors) * torch.tensor([1.0, -1.0, 1.0, -1.0]).to(q)
+        n = torch.linalg.det(minors) * _COFACTOR_SIGNS.to(q)
         n = n / n.norm(dim=-1, keepdim=True).clamp_min(1e-6)
         h = 1e-3
         slope = (manipulability(wrist_frames(q + h * n)[1]) - manipulability(J)) / h

@@ -2,7 +2,7 @@
 
 import argparse
 
-from asymdex_ms.assets import cache_dir
+from asymdex_ms.assets import cache_dir, objects
 from asymdex_ms.assets.shadow_hand import ensure_shadow_hand
 
 
@@ -13,6 +13,8 @@ def main() -> None:
     print(f"asset cache: {cache_dir()}")
     for side, path in ensure_shadow_hand(force=args.force).items():
         print(f"shadow hand ({side}): {path}")
+    for name, paths in objects.build_all().items():
+        print(f"{name}: {paths['collision'].parent}")
 
 
 if __name__ == "__main__":

@@ -54,8 +54,8 @@ def cup(outer_radius: float, inner_radius: float, height: float, bottom: float) 
     )
 
 
-def build_all() -> None:
-    """Build (or find in the cache) every procedural object the tasks use."""
+def build_all() -> dict:
+    """Build (or find in the cache) every procedural object the tasks use: {name: paths}."""
     from asymdex_ms.envs.tasks.block_in_cup import BlockInCupEnv
 
-    BlockInCupEnv.cup_paths()
+    return {"BlockInCup-v1 cup": BlockInCupEnv.cup_paths()}

@@ -96,6 +96,9 @@ class BimanualEnv(BaseEnv):
     def _load_agent(self, options: dict):
         # Both roots at the world origin: the base joints then read directly as world coordinates.
         super()._load_agent(options, [sapien.Pose(), sapien.Pose()])
+        self._observed = [
+            name for name in self.space.observation if self.obs_joint_velocities or not name.endswith("_qvel")
+        ]
         self._action_sizes = spaces.action_sizes(
             self.space, len(self.dominant.action_joint_names), len(self.facilitating.action_joint_names)
         )
@@ -208,22 +211,30 @@ class BimanualEnv(BaseEnv):
 
     # ------------------------------------------------------------------ observations
     def observation_components(self) -> dict:
-        """Every named quantity a space can observe (see spaces.py for the names)."""
+        """Every named quantity a space can observe (see spaces.py for the names), as zero-argument
+        functions, so an observation computes only what its space uses."""
+
+        def pose(p, q):
+            return torch.cat([p, q], dim=-1)
+
+        def world(role):
+            return lambda: pose(*self._base_pose(role))
+
+        def held(role):
+            return lambda: pose(getattr(self, f"{role}_object").pose.p, getattr(self, f"{role}_object").pose.q)
+
         out = {}
         for role in ROLES:
             agent = self._role(role)
-            out[f"{role}_qpos"] = agent.hand_qpos()
-            if self.obs_joint_velocities:
-                out[f"{role}_qvel"] = agent.hand_qvel()
-            out[f"{role}_base"] = torch.cat(self._base_pose(role), dim=-1)
-            obj = getattr(self, f"{role}_object").pose
-            out[f"{role}_object"] = torch.cat([obj.p, obj.q], dim=-1)
-        P_f = self._P_f()
-        d_obj = self.dominant_object.pose
-        out["dominant_base_in_P_f"] = torch.cat(relative_pose(*P_f, *self._base_pose("dominant")), dim=-1)
-        out["dominant_object_in_P_f"] = torch.cat(relative_pose(*P_f, d_obj.p, d_obj.q), dim=-1)
-        out["facilitating_object_in_facilitating_base"] = torch.cat(
-            relative_pose(*self._base_pose("facilitating"), *P_f), dim=-1
+            out[f"{role}_qpos"] = agent.hand_qpos
+            out[f"{role}_qvel"] = agent.hand_qvel
+            out[f"{role}_base"] = world(role)
+            out[f"{role}_object"] = held(role)
+        d_obj = self.dominant_object
+        out["dominant_base_in_P_f"] = lambda: pose(*relative_pose(*self._P_f(), *self._base_pose("dominant")))
+        out["dominant_object_in_P_f"] = lambda: pose(*relative_pose(*self._P_f(), d_obj.pose.p, d_obj.pose.q))
+        out["facilitating_object_in_facilitating_base"] = lambda: pose(
+            *relative_pose(*self._base_pose("facilitating"), *self._P_f())
         )
         return out
 
@@ -232,7 +243,7 @@ class BimanualEnv(BaseEnv):
 
     def _get_obs_extra(self, info: dict):
         components = self.observation_components()
-        obs = {name: components[name] for name in self.space.observation if name in components}
+        obs = {name: components[name]() for name in self._observed}
         if self.obs_previous_action:
             obs["prev_action"] = self._prev_action.clone()
         return obs

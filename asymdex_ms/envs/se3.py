@@ -3,7 +3,7 @@
 Poses are passed as (p, q) pairs of shape (N, 3) and (N, 4). The log/exp maps give a proper
 difference of two poses (no Euler-angle subtraction) and let a displacement be scaled (``power``).
 These run every control step, so each is a handful of tensor ops: the quaternion product and the
-quaternion -> matrix map are single einsums with constant tensors.
+quaternion -> matrix map are products with constant tensors.
 """
 import torch
 
@@ -47,10 +47,12 @@ def skew(w: torch.Tensor) -> torch.Tensor:
 _H = _hamilton()
 _C = _rotation_basis()
 _CONJ = torch.tensor([1.0, -1.0, -1.0, -1.0])
+_EYE3 = torch.eye(3)
 
 
 def quaternion_multiply(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
-    return torch.einsum("ni,nj,ijk->nk", a, b, _H.to(a))
+    left = (a @ _H.view(4, 16).to(a)).view(-1, 4, 4)  # sum_i a_i H[i]
+    return (b.unsqueeze(1) @ left).squeeze(1)
 
 
 def quaternion_invert(q: torch.Tensor) -> torch.Tensor:
@@ -58,7 +60,7 @@ def quaternion_invert(q: torch.Tensor) -> torch.Tensor:
 
 
 def quaternion_to_matrix(q: torch.Tensor) -> torch.Tensor:
-    return torch.einsum("na,nb,abij->nij", q, q, _C.to(q))
+    return ((q.unsqueeze(2) * q.unsqueeze(1)).view(-1, 16) @ _C.view(16, 9).to(q)).view(-1, 3, 3)
 
 
 def quaternion_apply(q: torch.Tensor, v: torch.Tensor) -> torch.Tensor:
@@ -88,7 +90,7 @@ def rotation_vector(R: torch.Tensor) -> torch.Tensor:
     cos = ((R.diagonal(dim1=1, dim2=2).sum(-1, keepdim=True) - 1) / 2).clamp(-1, 1)
     angle = torch.atan2(s, cos)
     # Near pi, sin(a) -> 0 and v loses the axis: read it from the symmetric part, (R + R^T)/2 = cos I + (1 - cos) a a^T.
-    aaT = ((R + R.transpose(1, 2)) / 2 - cos.unsqueeze(-1) * torch.eye(3).to(R)) / (1 - cos).clamp_min(1e-6).unsqueeze(-1)
+    aaT = ((R + R.transpose(1, 2)) / 2 - cos.unsqueeze(-1) * _EYE3.to(R)) / (1 - cos).clamp_min(1e-6).unsqueeze(-1)
     k = aaT.diagonal(dim1=1, dim2=2).argmax(-1)
     col = aaT[torch.arange(len(R), device=R.device), :, k]
     axis_pi = col / col.norm(dim=-1, keepdim=True).clamp_min(1e-9)
