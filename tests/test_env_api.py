@@ -145,6 +145,7 @@ def test_wrong_action_size_raises(env_factory):
         (dict(alpha=1.5), "alpha must be in \\[0, 1\\]"),
         (dict(alpha=-0.1), "alpha must be in \\[0, 1\\]"),
         (dict(colour="red"), "unknown kwargs \\['colour'\\]; valid kwargs are .*'alpha'.*'space'"),
+        (dict(control_mode="pd_joint_delta_pos"), "valid: 'pd_joint_pos'"),
     ],
 )
 def test_bad_kwargs_raise(kwargs, message):

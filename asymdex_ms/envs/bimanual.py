@@ -1,7 +1,7 @@
 """The shared base of every AsymDex task: two hands with roles, the frame P_f, the four spaces.
 
 A task subclass states only what is particular to it: its objects (``_load_scene``), where the hand
-bases start (``_sample_base_poses``), the grasps that hold the objects at reset (``grasps``),
+bases start (``_sample_base_poses``), the grasps that hold the objects at reset (``grasp_seeds``),
 ``evaluate`` and the reward. Everything else lives here once:
 
 - roles: ``self.dominant`` / ``self.facilitating`` (the agents) and ``self.dominant_object`` /
@@ -51,6 +51,11 @@ class BimanualEnv(BaseEnv):
 
     def __init__(self, *args, space: str = "asymdex", alpha: float = 0.5, robot_uids=None, **kwargs):
         _check_kwargs(type(self), kwargs)
+        if kwargs.get("control_mode") not in (None, "pd_joint_pos"):
+            raise ValueError(
+                f"control_mode {kwargs['control_mode']!r} is not supported; valid: 'pd_joint_pos' (the agents' "
+                "joint targets; the env's action is always the flat Box of its `space`)"
+            )
         self.space = spaces.get_space(space)
         if not 0.0 <= float(alpha) <= 1.0:
             raise ValueError(f"alpha must be in [0, 1] (1: only the dominant hand moves, 0: only the facilitating hand), got {alpha}")
@@ -108,6 +113,7 @@ class BimanualEnv(BaseEnv):
         self.ground = build_ground(self.scene)
         hand_joints = {role: self._role(role).hand_joint_names for role in ROLES}
         self.grasps = load_grasps(type(self).__module__, self.grasp_seeds, hand_joints)
+        self._allocate_targets()
 
     # ------------------------------------------------------------------ episodes
     def _sample_base_poses(self, b: int) -> dict:
@@ -116,8 +122,6 @@ class BimanualEnv(BaseEnv):
 
     def _initialize_episode(self, env_idx: torch.Tensor, options: dict):
         with torch.device(self.device):
-            if not hasattr(self, "_base_target"):
-                self._allocate_targets()
             for role, (p, q) in self._sample_base_poses(len(env_idx)).items():
                 self._base_target[role][0][env_idx] = p
                 self._base_target[role][1][env_idx] = q
@@ -147,11 +151,13 @@ class BimanualEnv(BaseEnv):
                 held.set_angular_velocity(torch.zeros(b, 3))
 
     def _allocate_targets(self):
+        """The persistent targets that actions change (see the module docstring)."""
         n = self.num_envs
-        self._base_target = {r: (torch.zeros(n, 3), torch.zeros(n, 4)) for r in ROLES}
-        self._base_joint_target = {r: torch.zeros(n, len(self._role(r).root_joint_names)) for r in ROLES}
-        self._finger_target = {r: torch.zeros(n, len(self._role(r).action_joint_names)) for r in ROLES}
-        self._prev_action = torch.zeros(n, sum(self._action_sizes.values()))
+        with torch.device(self.device):
+            self._base_target = {r: (torch.zeros(n, 3), torch.zeros(n, 4)) for r in ROLES}
+            self._base_joint_target = {r: torch.zeros(n, len(self._role(r).root_joint_names)) for r in ROLES}
+            self._finger_target = {r: torch.zeros(n, len(self._role(r).action_joint_names)) for r in ROLES}
+            self._prev_action = torch.zeros(n, sum(self._action_sizes.values()))
         self._finger_limits = {r: self._role(r).finger_target_limits() for r in ROLES}
 
     # ------------------------------------------------------------------ actions
