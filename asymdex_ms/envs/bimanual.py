@@ -77,12 +77,12 @@ class BimanualEnv(BaseEnv):
 
     @property
     def _default_sensor_configs(self):
-        pose = sapien_utils.look_at([1.3, 0.2, 1.1], [0.5, 0.2, 0.8])
+        pose = sapien_utils.look_at([1.25, 0.35, 1.05], [0.5, 0.15, 0.68])
         return [CameraConfig("base_camera", pose, 128, 128, np.pi / 2, 0.01, 10)]
 
     @property
     def _default_human_render_camera_configs(self):
-        pose = sapien_utils.look_at([1.35, 0.2, 1.15], [0.5, 0.2, 0.75])
+        pose = sapien_utils.look_at([1.25, 0.35, 1.05], [0.5, 0.15, 0.68])
         return CameraConfig("render_camera", pose, 512, 512, 1.0, 0.01, 10)
 
     # ------------------------------------------------------------------ roles
