@@ -1,0 +1,166 @@
+"""Batched envs for the trainer: ManiSkill's GPU sim in this process, or one CPU env per worker process.
+
+``Envs`` gives both one torch interface. ``step`` auto-resets finished envs and also returns each
+finished episode's final observation (to bootstrap episodes cut by the time limit) and whether it
+succeeded. ``get_state`` / ``set_state`` capture everything an env needs to continue exactly as
+before -- its simulation state, its RNGs and its step counters -- so a resumed run repeats the
+uninterrupted one.
+"""
+import copy
+import functools
+import signal
+from typing import Optional
+
+import gymnasium as gym
+import numpy as np
+import torch
+
+from mani_skill.envs.utils.randomization.batched_rng import BatchedRNG
+
+# What a restored env also needs to continue exactly as the original: its RNGs (auto-resets draw
+# episode seeds from them) and step counters (ManiSkill's and gymnasium's TimeLimit).
+_ENV_BOOKKEEPING = ("_main_rng", "_batched_main_rng", "_episode_rng", "_batched_episode_rng", "_episode_seed",
+                    "_elapsed_steps", "_np_random")  # fmt: skip
+
+
+def _time_limits(env):
+    while env is not None:
+        if isinstance(env, gym.wrappers.TimeLimit):
+            yield env
+        env = getattr(env, "env", None)
+
+
+class _BatchedRNGState(list):
+    """ManiSkill's BatchedRNG proxies every attribute to its RNGs, so it can be neither copied nor
+    pickled as it is: it travels as the list of its RNGs."""
+
+
+def _freeze(value):
+    return _BatchedRNGState(copy.deepcopy(value.rngs)) if isinstance(value, BatchedRNG) else copy.deepcopy(value)
+
+
+def _thaw(value):
+    return BatchedRNG.from_rngs(copy.deepcopy(list(value))) if isinstance(value, _BatchedRNGState) else copy.deepcopy(value)
+
+
+def snapshot(env, with_torch_rng: bool) -> Optional[dict]:
+    """Everything needed to continue an env exactly; None if the env cannot expose its state."""
+    base = env.unwrapped
+    if hasattr(base, "get_state_dict"):
+        sim = base.get_state_dict()
+    elif hasattr(base, "get_state") and hasattr(base, "set_state"):
+        sim = base.get_state()
+    else:
+        return None
+    return dict(
+        sim=sim,
+        bookkeeping={a: _freeze(getattr(base, a)) for a in _ENV_BOOKKEEPING if getattr(base, a, None) is not None},
+        time_limits=[w._elapsed_steps for w in _time_limits(env)],
+        torch_rng=torch.get_rng_state() if with_torch_rng else None,
+    )
+
+
+def restore(env, state: dict):
+    base = env.unwrapped
+    (base.set_state_dict if hasattr(base, "set_state_dict") else base.set_state)(state["sim"])
+    for name, value in state["bookkeeping"].items():
+        setattr(base, name, _thaw(value))
+    for wrapper, steps in zip(_time_limits(env), state["time_limits"]):
+        wrapper._elapsed_steps = steps
+    if state["torch_rng"] is not None:
+        torch.set_rng_state(state["torch_rng"])
+    return base.get_obs()
+
+
+class _CPUEnv(gym.Wrapper):
+    """One CPU env in a worker process: numpy in and out, and a settable ``env_state`` (see snapshot)."""
+
+    def __init__(self, env_id: str, kwargs: dict):
+        signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is the trainer's to handle
+        env = gym.make(env_id, **kwargs)
+        if hasattr(env.unwrapped, "get_state_dict"):
+            from mani_skill.utils.wrappers.gymnasium import CPUGymWrapper
+
+            env = CPUGymWrapper(env)
+        super().__init__(env)
+        self.restored_obs = None
+
+    @property
+    def env_state(self):
+        return snapshot(self.env, with_torch_rng=True)  # the worker's own torch RNG drives ManiSkill resets
+
+    @env_state.setter
+    def env_state(self, state):
+        self.restored_obs = np.asarray(torch.as_tensor(restore(self.env, state))).reshape(-1)
+
+
+class Envs:
+    """A batch of envs with one torch interface for the GPU sim and CPU worker processes.
+
+    ``step`` auto-resets finished envs and also returns the final observation of each finished
+    episode (for bootstrapping truncated episodes) and whether it was a success.
+    """
+
+    def __init__(self, env_id: str, kwargs: dict, num_envs: int, gpu: bool):
+        self.gpu = gpu
+        if gpu:
+            from mani_skill.vector.wrappers.gymnasium import ManiSkillVectorEnv
+
+            env = gym.make(env_id, num_envs=num_envs, sim_backend="physx_cuda", **kwargs)
+            self.envs = ManiSkillVectorEnv(env, num_envs, auto_reset=True, ignore_terminations=False)
+            self.device = self.envs.device
+        else:
+            if "obs_mode" in kwargs:  # a ManiSkill env
+                kwargs = dict(kwargs, sim_backend="cpu")
+            fns = [functools.partial(_CPUEnv, env_id, kwargs) for _ in range(num_envs)]
+            # "spawn": a forked child would inherit the parent's SAPIEN/Vulkan state and can hang.
+            self.envs = gym.vector.AsyncVectorEnv(
+                fns, context="spawn", autoreset_mode=gym.vector.AutoresetMode.SAME_STEP
+            )
+            self.device = torch.device("cpu")
+        self.num_envs = num_envs
+        self.obs_dim = int(np.prod(self.envs.single_observation_space.shape))
+        self.act_dim = int(np.prod(self.envs.single_action_space.shape))
+
+    def _t(self, x, dtype=torch.float32):
+        return torch.as_tensor(np.asarray(x) if not torch.is_tensor(x) else x, dtype=dtype, device=self.device)
+
+    def reset(self, seed: int):
+        obs, _ = self.envs.reset(seed=seed)
+        return self._t(obs).view(self.num_envs, -1)
+
+    def step(self, action: torch.Tensor):
+        a = action if self.gpu else action.cpu().numpy()
+        obs, reward, terminated, truncated, info = self.envs.step(a)
+        obs, reward = self._t(obs).view(self.num_envs, -1), self._t(reward).view(-1)
+        terminated, truncated = self._t(terminated, torch.bool), self._t(truncated, torch.bool)
+        done = terminated | truncated
+        final_obs, success = obs.clone(), torch.zeros_like(done)
+        if done.any():
+            if self.gpu:
+                final_obs[done] = info["final_observation"][done]
+                final_info = info["final_info"]
+                if "success" in final_info:
+                    success = final_info["success"].to(torch.bool) & done
+            else:
+                for i in np.flatnonzero(done.numpy()):
+                    final_obs[i] = self._t(info["final_obs"][i]).view(-1)
+                    success[i] = bool(info["final_info"].get("success", np.zeros(self.num_envs))[i])
+        return obs, reward, terminated, truncated, done, final_obs, success
+
+    def get_state(self):
+        """The envs' states (None if they cannot expose them); the trainer saves it with a checkpoint."""
+        if self.gpu:
+            return snapshot(self.envs.base_env, with_torch_rng=False)
+        states = self.envs.get_attr("env_state")
+        return None if any(s is None for s in states) else list(states)
+
+    def set_state(self, state) -> torch.Tensor:
+        """Restore ``get_state``'s result and return the current observation."""
+        if self.gpu:
+            return self._t(restore(self.envs.base_env, state)).view(self.num_envs, -1)
+        self.envs.set_attr("env_state", list(state))
+        return self._t(np.stack(self.envs.get_attr("restored_obs"))).view(self.num_envs, -1)
+
+    def close(self):
+        self.envs.close()
