@@ -1,0 +1,48 @@
+"""Plot training curves (return and success) of runs side by side, from their progress.csv.
+
+    python baselines/plot_learning.py runs/learn_asymdex runs/learn_sym --out baselines/learning_BlockInCup-v1.png
+"""
+import csv
+from dataclasses import dataclass
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+import tyro  # noqa: E402
+
+
+@dataclass
+class Args:
+    runs: tuple
+    out: Path = Path("baselines/learning.png")
+    smooth: int = 10
+    """moving-average window, in logged updates with finished episodes"""
+
+
+def curve(run: Path, key: str, smooth: int):
+    rows = [r for r in csv.DictReader(open(run / "progress.csv")) if r[key] != ""]
+    steps = np.array([float(r["global_step"]) for r in rows])
+    values = np.array([float(r[key]) for r in rows])
+    k = max(1, min(smooth, len(values)))
+    return steps[k - 1 :], np.convolve(values, np.ones(k) / k, mode="valid")
+
+
+def main(args: Args):
+    fig, axes = plt.subplots(1, 2, figsize=(10, 3.5))
+    for run in map(Path, args.runs):
+        for ax, key in zip(axes, ("return", "success_once")):
+            ax.plot(*curve(run, key, args.smooth), label=run.name)
+            ax.set_xlabel("env steps")
+            ax.set_title(key)
+    axes[0].legend()
+    fig.tight_layout()
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(args.out, dpi=120)
+    print(f"wrote {args.out}")
+
+
+if __name__ == "__main__":
+    main(tyro.cli(Args))
