@@ -19,6 +19,7 @@ import csv
 import json
 import os
 import random
+import signal
 import time
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -313,6 +314,8 @@ def train(args: Args) -> Path:
         torch.zeros(args.num_steps, num_envs, device=device) for _ in range(5)
     )
     progress = tqdm(total=num_updates, initial=update, desc=exp_name, unit="update")
+    # Ctrl-C raises KeyboardInterrupt here even if SIGINT came in ignored (e.g. a background job).
+    signal.signal(signal.SIGINT, signal.default_int_handler)
     interrupted = False
     try:
         while update < num_updates:
@@ -395,6 +398,7 @@ def train(args: Args) -> Path:
                 checkpoint(with_env_state=True)
     except KeyboardInterrupt:
         interrupted = True
+        signal.signal(signal.SIGINT, signal.SIG_IGN)  # a second Ctrl-C must not break the save
         print(f"\ninterrupted: saving the state after update {update} (resume restarts the envs)")
     finally:
         progress.close()
@@ -403,6 +407,7 @@ def train(args: Args) -> Path:
         writer.close()
         csv_file.close()
         envs.close()
+        signal.signal(signal.SIGINT, signal.default_int_handler)
     return run_dir
 
 

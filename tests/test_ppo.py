@@ -121,13 +121,16 @@ def test_ctrl_c_leaves_a_usable_checkpoint(tmp_path):
     env = dict(os.environ, PYTHONPATH=os.pathsep.join([str(Path(__file__).parent), *sys.path]))
     cmd = [sys.executable, "-m", "asymdex_ms.ppo", "--env-id", TOY, "--runs-dir", str(tmp_path), "--exp-name", "ctrlc",
            "--num-envs", "2", "--num-steps", "64", "--total-timesteps", "100000000", "--sim-backend", "cpu"]  # fmt: skip
-    proc = subprocess.Popen(cmd, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
-    progress = tmp_path / "ctrlc" / "progress.csv"
-    deadline = time.time() + 120
-    while time.time() < deadline and (not progress.exists() or len(progress.read_text().splitlines()) < 3):
-        time.sleep(0.5)
-    proc.send_signal(signal.SIGINT)
-    out, _ = proc.communicate(timeout=120)
+    log = tmp_path / "log.txt"
+    with open(log, "w") as out_file:
+        proc = subprocess.Popen(cmd, env=env, stdout=out_file, stderr=subprocess.STDOUT)
+        progress = tmp_path / "ctrlc" / "progress.csv"
+        deadline = time.time() + 300
+        while time.time() < deadline and (not progress.exists() or len(progress.read_text().splitlines()) < 3):
+            time.sleep(0.5)
+        proc.send_signal(signal.SIGINT)
+        proc.wait(timeout=120)
+    out = log.read_text()
     assert proc.returncode == 0, out[-3000:]
     assert "interrupted" in out
     agent, steps = _params(tmp_path / "ctrlc")
