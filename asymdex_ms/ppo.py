@@ -157,15 +157,18 @@ class Agent(nn.Module):
 
 
 # ---------------------------------------------------------------------------------------- PPO pieces
-def compute_gae(rewards, values, dones, next_values, gamma: float, lam: float):
-    """Advantages and returns. ``dones[t]``: the episode ended at step t (no bootstrap across it);
-    ``next_values[t]``: V of the state after step t (the final obs for truncated episodes)."""
+def compute_gae(rewards, values, terminated, ended, next_values, gamma: float, lam: float):
+    """Advantages and returns over a rollout (time first).
+
+    ``next_values[t]`` is V of the state after step t: for an episode cut by the time limit, its
+    final state. ``terminated[t]``: a true end, nothing to bootstrap. ``ended[t]``: the episode
+    ended either way, so the lambda-trace does not run into the next episode.
+    """
     advantages = torch.zeros_like(rewards)
     last = torch.zeros_like(rewards[0])
     for t in reversed(range(len(rewards))):
-        not_done = 1.0 - dones[t]
-        delta = rewards[t] + gamma * next_values[t] * not_done - values[t]
-        last = delta + gamma * lam * not_done * last
+        delta = rewards[t] + gamma * next_values[t] * (1.0 - terminated[t]) - values[t]
+        last = delta + gamma * lam * (1.0 - ended[t]) * last
         advantages[t] = last
     return advantages, advantages + values
 
@@ -257,6 +260,8 @@ def train(args: Args) -> Path:
     args.total_timesteps = args.total_timesteps or 10_000_000
     gpu, num_envs, exp_name = _resolve(args)
     run_dir = Path(args.resume) if args.resume else Path(args.runs_dir) / exp_name
+    if not args.resume and (run_dir / "checkpoints" / "latest.pt").exists():
+        raise ValueError(f"{run_dir} already holds a run: continue it with --resume {run_dir}, or pick another --exp-name")
     run_dir.mkdir(parents=True, exist_ok=True)
     (run_dir / "config.json").write_text(json.dumps(asdict(args), indent=1))
 
@@ -281,6 +286,8 @@ def train(args: Args) -> Path:
         optimizer.load_state_dict(resume_state["optimizer"])
         lr, update, global_step = resume_state["lr"], resume_state["update"], resume_state["global_step"]
         torch.set_rng_state(resume_state["torch_rng"])
+        if resume_state.get("cuda_rng") is not None:
+            torch.cuda.set_rng_state_all(resume_state["cuda_rng"])
         np.random.set_state(resume_state["numpy_rng"])
         if resume_state.get("env_state") is not None:
             obs = envs.set_state(resume_state["env_state"]).to(device)
@@ -291,6 +298,7 @@ def train(args: Args) -> Path:
             dict(
                 agent=agent.state_dict(), optimizer=optimizer.state_dict(), lr=lr, update=update,
                 global_step=global_step, torch_rng=torch.get_rng_state(), numpy_rng=np.random.get_state(),
+                cuda_rng=torch.cuda.get_rng_state_all() if torch.cuda.is_available() else None,
                 env_state=envs.get_state() if with_env_state else None,
                 episode_stats=(ep_return, ep_length, ep_success), config=asdict(args),
                 obs_dim=envs.obs_dim, act_dim=envs.act_dim,
@@ -310,8 +318,8 @@ def train(args: Args) -> Path:
 
     b_obs = torch.zeros(args.num_steps, num_envs, envs.obs_dim, device=device)
     b_actions = torch.zeros(args.num_steps, num_envs, envs.act_dim, device=device)
-    b_logprobs, b_rewards, b_dones, b_values, b_next_values = (
-        torch.zeros(args.num_steps, num_envs, device=device) for _ in range(5)
+    b_logprobs, b_rewards, b_terminated, b_ended, b_values, b_next_values = (
+        torch.zeros(args.num_steps, num_envs, device=device) for _ in range(6)
     )
     progress = tqdm(total=num_updates, initial=update, desc=exp_name, unit="update")
     # Ctrl-C raises KeyboardInterrupt here even if SIGINT came in ignored (e.g. a background job).
@@ -334,7 +342,7 @@ def train(args: Args) -> Path:
                 with torch.no_grad():
                     # bootstrap from the state after the step; the episode's final state if it was cut by time
                     b_next_values[t] = agent.value(final_obs)
-                b_rewards[t], b_dones[t] = reward, terminated.to(device).float()
+                b_rewards[t], b_terminated[t], b_ended[t] = reward, terminated.to(device).float(), done.to(device).float()
                 ep_return += reward
                 ep_length += 1
                 ep_success |= success.to(device)
@@ -347,7 +355,9 @@ def train(args: Args) -> Path:
                 global_step += num_envs
             rollout_time = time.perf_counter() - start
             # ---- GAE (time-limit truncations bootstrap from next_values; terminations do not)
-            advantages, returns = compute_gae(b_rewards, b_values, b_dones, b_next_values, args.gamma, args.gae_lambda)
+            advantages, returns = compute_gae(
+                b_rewards, b_values, b_terminated, b_ended, b_next_values, args.gamma, args.gae_lambda
+            )
             agent.obs_rms.update(b_obs.view(-1, envs.obs_dim))
             flat = dict(
                 obs=b_obs.view(-1, envs.obs_dim), actions=b_actions.view(-1, envs.act_dim),

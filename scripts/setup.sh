@@ -124,6 +124,7 @@ if [ "$RUN_DEMO" = 1 ]; then
     say "rendering BlockInCup-v1 off-screen (python -m asymdex_ms.render)"
     "$PY" -m asymdex_ms.render --env-id BlockInCup-v1 --out videos/BlockInCup-v1.mp4
     say "a short PPO run on BlockInCup-v1, then its evaluation with a video (python -m asymdex_ms.ppo)"
+    rm -rf runs/demo  # the demo's own run from an earlier --demo
     "$PY" -m asymdex_ms.ppo --env-id BlockInCup-v1 --space asymdex --exp-name demo --total-timesteps 2048 --num-steps 64
     "$PY" -m asymdex_ms.ppo --evaluate --checkpoint runs/demo/checkpoints/latest.pt --num-eval-episodes 2 --capture-video
 fi

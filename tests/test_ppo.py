@@ -18,17 +18,27 @@ TOY = "toy_env:PointReach-v0"
 
 def test_gae_matches_a_hand_computed_reference():
     gamma, lam = 0.9, 0.8
-    rewards = torch.tensor([[1.0], [2.0], [3.0]])
-    values = torch.tensor([[0.5], [1.0], [1.5]])
-    next_values = torch.tensor([[1.0], [1.5], [4.0]])
-    dones = torch.tensor([[0.0], [1.0], [0.0]])  # the episode terminates after step 1
-    adv, ret = ppo.compute_gae(rewards, values, dones, next_values, gamma, lam)
-    d2 = 3.0 + 0.9 * 4.0 - 1.5  # bootstrap from next_values after the last step
-    d1 = 2.0 - 1.0  # terminated: no bootstrap, and no advantage flows back across it
+    rewards = torch.tensor([[1.0], [2.0], [3.0], [4.0]])
+    values = torch.tensor([[0.5], [1.0], [1.5], [2.0]])
+    next_values = torch.tensor([[1.0], [7.0], [9.0], [3.0]])  # after step 1: the final state of a time-out
+    terminated = torch.tensor([[0.0], [0.0], [1.0], [0.0]])  # step 2 ends its episode for real
+    ended = torch.tensor([[0.0], [1.0], [1.0], [0.0]])  # step 1 (time limit) and step 2 end episodes
+    adv, ret = ppo.compute_gae(rewards, values, terminated, ended, next_values, gamma, lam)
+    d3 = 4.0 + 0.9 * 3.0 - 2.0  # bootstrap from the value after the last step
+    d2 = 3.0 - 1.5  # terminated: no bootstrap
+    d1 = 2.0 + 0.9 * 7.0 - 1.0  # truncated: bootstrap from its final state, but no trace from step 2
     d0 = 1.0 + 0.9 * 1.0 - 0.5
-    expected = torch.tensor([[d0 + gamma * lam * d1], [d1], [d2]])
+    expected = torch.tensor([[d0 + gamma * lam * d1], [d1], [d2], [d3]])
     assert torch.allclose(adv, expected)
     assert torch.allclose(ret, expected + values)
+
+
+def test_a_fresh_run_never_overwrites_an_old_one(tmp_path):
+    (tmp_path / "taken" / "checkpoints").mkdir(parents=True)
+    (tmp_path / "taken" / "checkpoints" / "latest.pt").write_bytes(b"old run")
+    with pytest.raises(ValueError, match="--resume"):
+        ppo.train(_toy_args(tmp_path, exp_name="taken"))
+    assert (tmp_path / "taken" / "checkpoints" / "latest.pt").read_bytes() == b"old run"
 
 
 def test_adaptive_learning_rate_rule():
