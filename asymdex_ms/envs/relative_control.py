@@ -43,5 +43,4 @@ def split_relative_command(
     # D = xi_r_hat * xi_r^-1 in P_f, then W = P_f * D * P_f^-1 in the world.
     D = se3.pose_mul(xi_r[0] + delta_p, target_q, *se3.pose_inv(*xi_r))
     W = se3.pose_mul(*se3.pose_mul(*P_f, *D), *se3.pose_inv(*P_f))
-    twist = se3.log(*W)
-    return se3.exp(alpha * twist), se3.exp((alpha - 1.0) * twist)
+    return se3.power(*W, alpha), se3.power(*W, alpha - 1.0)
