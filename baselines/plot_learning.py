@@ -16,7 +16,8 @@ import tyro  # noqa: E402
 
 @dataclass
 class Args:
-    runs: tuple
+    runs: tyro.conf.Positional[tuple[str, ...]]
+    """run directories (each with a progress.csv)"""
     out: Path = Path("baselines/learning.png")
     smooth: int = 10
     """moving-average window, in logged updates with finished episodes"""
