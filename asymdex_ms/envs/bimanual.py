@@ -247,9 +247,14 @@ class BimanualEnv(BaseEnv):
     def _get_obs_agent(self):
         return dict()
 
-    def _get_obs_extra(self, info: dict):
+    def _after_reconfigure(self, options: dict):
+        # The observers of this space, picked once per scene rather than on every step.
+        super()._after_reconfigure(options)
         components = self.observation_components()
-        obs = {name: components[name]() for name in self._observed}
+        self._observers = {name: components[name] for name in self._observed}
+
+    def _get_obs_extra(self, info: dict):
+        obs = {name: observe() for name, observe in self._observers.items()}
         if self.obs_previous_action:
             obs["prev_action"] = self._prev_action.clone()
         return obs
