@@ -1,18 +1,19 @@
-"""BlockInCup-v1 behaves like a ManiSkill task: spaces, obs modes, determinism, state, errors."""
+"""The Shadow tasks behave like ManiSkill tasks: spaces, obs modes, determinism, state, errors."""
 import numpy as np
 import pytest
 import torch
 
-from conftest import make
+from conftest import SHADOW_TASKS, make
 
 from asymdex_ms.envs.spaces import SPACES
 
 PAPER_DIMS = {"sym": (176, 52), "asym": (108, 32), "rel": (163, 46), "asymdex": (88, 26)}
 
 
+@pytest.mark.parametrize("env_id", SHADOW_TASKS)
 @pytest.mark.parametrize("space", list(PAPER_DIMS))
-def test_paper_dimensions(env_factory, space):
-    env = env_factory(space=space)
+def test_paper_dimensions(env_factory, env_id, space):
+    env = env_factory(env_id, space=space)
     obs, _ = env.reset(seed=0)
     assert (obs.shape[-1], env.action_space.shape[-1]) == PAPER_DIMS[space]
     assert env.unwrapped.single_action_space.shape == (PAPER_DIMS[space][1],)
@@ -29,10 +30,14 @@ def test_state_dict_names_the_flat_state(env_factory, space):
     assert torch.allclose(torch.cat(list(obs_dict.values()), dim=-1), obs)
 
 
-def test_roles_are_exposed(env_factory):
-    u = env_factory().unwrapped
+@pytest.mark.parametrize("env_id, dominant_object, facilitating_object", [
+    ("BlockInCup-v1", "block", "cup"), ("Stack-v1", "cup_d", "cup_f"),
+])  # fmt: skip
+def test_roles_are_exposed(env_factory, env_id, dominant_object, facilitating_object):
+    u = env_factory(env_id).unwrapped
     assert u.dominant.uid == "shadow_hand_right" and u.facilitating.uid == "shadow_hand_left"
-    assert u.dominant_object is u.block and u.facilitating_object is u.cup
+    assert u.dominant_object is getattr(u, dominant_object)
+    assert u.facilitating_object is getattr(u, facilitating_object)
     assert u.dominant.base_link.name.endswith("forearm")
 
 
@@ -65,8 +70,9 @@ def test_camera_observations(env_factory, obs_mode):
     assert obs["extra"]["dominant_qpos"].shape == (1, 24)
 
 
-def test_render_rgb_array(env_factory):
-    env = env_factory(render_mode="rgb_array")
+@pytest.mark.parametrize("env_id", SHADOW_TASKS)
+def test_render_rgb_array(env_factory, env_id):
+    env = env_factory(env_id, render_mode="rgb_array")
     env.reset(seed=0)
     frame = env.render()
     assert frame.shape == (1, 512, 512, 3) and frame.float().std() > 5
@@ -82,18 +88,20 @@ def _rollout(env, seed, steps=15):
     return torch.stack(out)
 
 
-def test_seeded_reset_is_deterministic(env_factory):
+@pytest.mark.parametrize("env_id", SHADOW_TASKS)
+def test_seeded_reset_is_deterministic(env_factory, env_id):
     """Same seed: the same start state; and from a fresh env, the same trajectory, bit for bit.
     (Within one env, PhysX keeps contact caches across resets, so later steps may differ slightly.)"""
-    env = env_factory(space="sym")
+    env = env_factory(env_id, space="sym")
     a = _rollout(env, 7)
     assert torch.equal(env.reset(seed=7)[0], a[0])
-    assert torch.equal(_rollout(env_factory(space="sym"), 7), a)
+    assert torch.equal(_rollout(env_factory(env_id, space="sym"), 7), a)
     assert not torch.allclose(_rollout(env, 8)[0], a[0])
 
 
-def test_state_round_trip(env_factory):
-    env = env_factory(space="asymdex")
+@pytest.mark.parametrize("env_id", SHADOW_TASKS)
+def test_state_round_trip(env_factory, env_id):
+    env = env_factory(env_id, space="asymdex")
     _rollout(env, 5, steps=5)
     state = env.unwrapped.get_state_dict()
     obs_then = env.unwrapped.get_obs()
@@ -110,16 +118,18 @@ def test_state_round_trip(env_factory):
     assert torch.allclose(first, second, atol=1e-5)
 
 
-def test_first_steps_are_calm(env_factory):
+@pytest.mark.parametrize("env_id", SHADOW_TASKS)
+def test_first_steps_are_calm(env_factory, env_id):
     """Nothing starts intersecting: with zero actions the hands and objects barely move."""
-    env = env_factory(space="sym")
+    env = env_factory(env_id, space="sym")
     for seed in range(3):
         obs0, _ = env.reset(seed=seed)
         for _ in range(10):
             obs, *_ = env.step(torch.zeros(env.action_space.shape))
         assert torch.isfinite(obs).all()
         u = env.unwrapped
-        assert u.block.linear_velocity.norm() < 0.05 and u.cup.linear_velocity.norm() < 0.05
+        for obj in (u.dominant_object, u.facilitating_object):
+            assert obj.linear_velocity.norm() < 0.05
 
 
 def test_nan_action_raises(env_factory):

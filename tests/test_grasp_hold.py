@@ -8,6 +8,7 @@ import math
 
 import pytest
 import torch
+from conftest import SHADOW_TASKS
 
 from asymdex_ms.envs import se3
 from asymdex_ms.envs.bimanual import ROLES
@@ -46,9 +47,10 @@ def held_drift(env, seed):
     return worst
 
 
+@pytest.mark.parametrize("env_id", SHADOW_TASKS)
 @pytest.mark.parametrize("seed", [0, 1])
-def test_grasps_hold_while_the_bases_move(env_factory, seed):
-    env = env_factory(space="sym")
+def test_grasps_hold_while_the_bases_move(env_factory, env_id, seed):
+    env = env_factory(env_id, space="sym")
     worst = held_drift(env, seed)
     u = env.unwrapped
     moved = (u.dominant.base_link.pose.p - u._base_target["dominant"][0]).norm()

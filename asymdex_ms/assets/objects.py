@@ -36,26 +36,35 @@ def _decompose(mesh: trimesh.Trimesh) -> list:
     return [trimesh.Trimesh(v, f) for v, f in parts]
 
 
-def _open_cup(outer_radius, inner_radius, height, bottom):
-    """A cup standing on z=-height/2, open at z=+height/2, centred on the origin."""
+def _open_cup(outer_radius, inner_radius, height, bottom, handle=None):
+    """A cup standing on z=-height/2, open at z=+height/2, centred on the origin. ``handle`` =
+    (length, width, thickness): a flat bar along -x, its top flush with the rim (a measuring cup)."""
     outer = trimesh.creation.cylinder(radius=outer_radius, height=height, sections=48)
+    if handle:
+        length, width, thickness = handle
+        bar = trimesh.creation.box([length, width, thickness])
+        bar.apply_translation([-(inner_radius + length / 2), 0, (height - thickness) / 2])
+        outer = outer.union(bar)
     inner = trimesh.creation.cylinder(radius=inner_radius, height=height, sections=48)
     inner.apply_translation([0, 0, bottom])
     cup = outer.difference(inner)
     return cup, _decompose(cup)
 
 
-def cup(outer_radius: float, inner_radius: float, height: float, bottom: float) -> dict:
-    """Paths of an open cup's visual mesh and its convex collision parts."""
-    return _cached(
-        "cup",
-        dict(outer_radius=outer_radius, inner_radius=inner_radius, height=height, bottom=bottom),
-        _open_cup,
-    )
+def cup(outer_radius: float, inner_radius: float, height: float, bottom: float, handle: tuple = None) -> dict:
+    """Paths of an open cup's visual mesh and its convex collision parts (see ``_open_cup``)."""
+    params = dict(outer_radius=outer_radius, inner_radius=inner_radius, height=height, bottom=bottom)
+    if handle:
+        params["handle"] = list(handle)
+    return _cached("cup", params, _open_cup)
 
 
 def build_all() -> dict:
     """Build (or find in the cache) every procedural object the tasks use: {name: paths}."""
     from asymdex_ms.envs.tasks.block_in_cup import BlockInCupEnv
+    from asymdex_ms.envs.tasks.stack import StackEnv
 
-    return {"BlockInCup-v1 cup": BlockInCupEnv.cup_paths()}
+    return {
+        "BlockInCup-v1 cup": BlockInCupEnv.cup_paths(),
+        **{f"Stack-v1 {role} cup": paths for role, paths in StackEnv.cup_paths().items()},
+    }

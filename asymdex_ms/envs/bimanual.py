@@ -1,7 +1,7 @@
 """The shared base of every AsymDex task: two hands with roles, the frame P_f, the four spaces.
 
 A task subclass states only what is particular to it: its objects (``_load_scene``), where the hand
-bases start (``_sample_base_poses``), the grasps that hold the objects at reset (``grasp_seeds``),
+bases start (``hand_starts``), the grasps that hold the objects at reset (``grasp_seeds``),
 ``evaluate`` and the reward. Everything else lives here once:
 
 - roles: ``self.dominant`` / ``self.facilitating`` (the agents) and ``self.dominant_object`` /
@@ -12,6 +12,7 @@ bases start (``_sample_base_poses``), the grasps that hold the objects at reset 
 - held objects start in the hands in a grasp that holds by contact and friction alone.
 """
 import inspect
+from dataclasses import dataclass
 
 import gymnasium as gym
 import numpy as np
@@ -47,7 +48,12 @@ class BimanualEnv(BaseEnv):
     obs_previous_action = True
     # An object whose centre drops below this height has fallen to the ground.
     fall_height = 0.1
+    # Where the cameras (observation and render) stand and look: (eye, target) in the world.
+    camera_look_at = ([1.25, 0.35, 1.05], [0.5, 0.15, 0.68])
+    hand_starts: dict  # role -> HandStart: where each hand base starts an episode
     grasp_seeds: dict  # role -> GraspSeed, set by each task (see grasps.py)
+    # Appendix C's reward: a1 R_hand_distance + a2 R_progress - a3 |a|^2 + a4 success
+    reward_weights: tuple = (1.0, 2.0, 0.005, 10.0)
 
     def __init__(self, *args, space: str = "asymdex", alpha: float = 0.5, robot_uids=None, **kwargs):
         _check_kwargs(type(self), kwargs)
@@ -77,12 +83,12 @@ class BimanualEnv(BaseEnv):
 
     @property
     def _default_sensor_configs(self):
-        pose = sapien_utils.look_at([1.25, 0.35, 1.05], [0.5, 0.15, 0.68])
+        pose = sapien_utils.look_at(*self.camera_look_at)
         return [CameraConfig("base_camera", pose, 128, 128, np.pi / 2, 0.01, 10)]
 
     @property
     def _default_human_render_camera_configs(self):
-        pose = sapien_utils.look_at([1.25, 0.35, 1.05], [0.5, 0.15, 0.68])
+        pose = sapien_utils.look_at(*self.camera_look_at)
         return CameraConfig("render_camera", pose, 512, 512, 1.0, 0.01, 10)
 
     # ------------------------------------------------------------------ roles
@@ -116,13 +122,10 @@ class BimanualEnv(BaseEnv):
         self._allocate_targets()
 
     # ------------------------------------------------------------------ episodes
-    def _sample_base_poses(self, b: int) -> dict:
-        """role -> (p (b, 3), q (b, 4)): world poses of the hand bases at reset."""
-        raise NotImplementedError
-
     def _initialize_episode(self, env_idx: torch.Tensor, options: dict):
         with torch.device(self.device):
-            for role, (p, q) in self._sample_base_poses(len(env_idx)).items():
+            for role in ROLES:
+                p, q = self.hand_starts[role].sample(len(env_idx))
                 self._base_target[role][0][env_idx] = p
                 self._base_target[role][1][env_idx] = q
             self._prev_action[env_idx] = 0.0
@@ -136,8 +139,8 @@ class BimanualEnv(BaseEnv):
             for role in ROLES:
                 agent, grasp = self._role(role), grasps[role]
                 p, q = self._base_target[role][0][env_idx], self._base_target[role][1][env_idx]
-                hand_qpos = torch.tensor([grasp.hand_qpos[j] for j in agent.hand_joint_names]).expand(b, -1)
-                qpos = agent.compose_qpos(p, q, hand_qpos)
+                hand_qpos = torch.tensor([grasp.hand_qpos[j] for j in agent.hand_joint_names])
+                qpos = agent.compose_qpos(p, q, hand_qpos.expand(b, -1))
                 agent.robot.set_qpos(qpos)
                 self._base_joint_target[role][env_idx] = qpos[:, agent.root_qpos_index]
                 agent.robot.set_qvel(torch.zeros(b, agent.robot.max_dof))
@@ -287,6 +290,27 @@ class BimanualEnv(BaseEnv):
             self._finger_target[r][idx] = task[f"{r}_finger_target"].to(self.device)
             self._base_joint_target[r][idx] = task[f"{r}_base_joint_target"].to(self.device)
 
+    # ------------------------------------------------------------------ reward
+    def hand_distance_reward(self, info: dict) -> torch.Tensor:
+        """R_hand_distance of Appendix C: brings the dominant hand to where it must act."""
+        raise NotImplementedError
+
+    def progress_reward(self, info: dict) -> torch.Tensor:
+        """R_progress of Appendix C: how far the task has come."""
+        raise NotImplementedError
+
+    def compute_dense_reward(self, obs, action, info):
+        a1, a2, a3, a4 = self.reward_weights
+        return (
+            a1 * self.hand_distance_reward(info)
+            + a2 * self.progress_reward(info)
+            - a3 * self.action_penalty(action)
+            + a4 * info["success"].float()
+        )
+
+    def compute_normalized_dense_reward(self, obs, action, info):
+        return self.compute_dense_reward(obs, action, info) / (self.reward_weights[0] + self.reward_weights[3])
+
     # ------------------------------------------------------------------ helpers for tasks
     def held_object_fell(self) -> torch.Tensor:
         return (self.dominant_object.pose.p[:, 2] < self.fall_height) | (
@@ -295,6 +319,43 @@ class BimanualEnv(BaseEnv):
 
     def action_penalty(self, action: torch.Tensor) -> torch.Tensor:
         return (action**2).sum(dim=-1)
+
+
+def world_point(obj, local) -> torch.Tensor:
+    """(N, 3) world position of a point given in an object's frame (e.g. a cup's mouth)."""
+    pose = obj.pose
+    return pose.p + se3.quaternion_apply(pose.q, torch.as_tensor(local, dtype=torch.float32, device=pose.p.device).expand(len(pose.p), -1))
+
+
+def hand_orientation(fingers, palm) -> torch.Tensor:
+    """The base orientation (wxyz) that points a hand's fingers along ``fingers`` with its palm
+    facing ``palm`` (world directions). Hand frame: fingers +z, palm facing -y (both hands)."""
+    z = torch.tensor(fingers, dtype=torch.float32)
+    y = -torch.tensor(palm, dtype=torch.float32)
+    R = torch.stack([torch.linalg.cross(y, z), y, z], dim=1)
+    return se3.axis_angle_to_quaternion(se3.rotation_vector(R[None]))[0]
+
+
+@dataclass(frozen=True)
+class HandStart:
+    """Where a hand base starts: position ~ U(low, high), orientation ``q`` rotated about the
+    forearm axis (the base's z) by ~ U(-roll, roll), as in the paper's sampling procedure."""
+
+    low: tuple
+    high: tuple
+    q: torch.Tensor
+    roll: float = 0.0
+
+    def sample(self, b: int):
+        low, high = torch.tensor(self.low), torch.tensor(self.high)
+        p = low + (high - low) * torch.rand(b, 3)
+        angle = (torch.rand(b, 1) * 2 - 1) * self.roll
+        about_forearm = se3.axis_angle_to_quaternion(angle * torch.tensor([0.0, 0.0, 1.0]))
+        return p, se3.quaternion_multiply(self.q.to(p).expand(b, -1), about_forearm)
+
+    def nominal(self):
+        """The middle of the range, not rolled: (p (1, 3), q (1, 4))."""
+        return (torch.tensor(self.low) + torch.tensor(self.high))[None] / 2, self.q[None].clone()
 
 
 def _check_kwargs(cls, kwargs: dict):

@@ -68,6 +68,9 @@ def synthesize(env_id: str = "BlockInCup-v1", close_s: float = 0.75, settle_s: f
     env = gym.make(env_id, space="sym", num_envs=1, sim_backend="cpu")
     env.reset(seed=0)
     u = env.unwrapped
+    for role in u.hand_starts:  # grasps are made with the hands at their nominal poses
+        p, q = u.hand_starts[role].nominal()
+        u._base_target[role] = (p.to(u.device), q.to(u.device))
     seeds = {role: from_seed(seed, getattr(u, role).hand_joint_names) for role, seed in u.grasp_seeds.items()}
     u.start_in_grasps(seeds)
     objs = {role: getattr(u, f"{role}_object") for role in seeds}

@@ -5,16 +5,15 @@ from mani_skill.utils.building import actors
 from mani_skill.utils.registration import register_env
 
 from asymdex_ms.assets import objects
-from asymdex_ms.envs import se3
-from asymdex_ms.envs.bimanual import BimanualEnv
+from asymdex_ms.envs.bimanual import BimanualEnv, hand_orientation, HandStart, world_point
+from asymdex_ms.envs.building import mesh_actor
 from asymdex_ms.envs.grasps import POWER_GRASP, GraspSeed
 
-# Nominal base orientations (wxyz). Hand frame: fingers along +z, palm facing -y, right index side +x.
-# Dominant (right) hand: forearm vertical, fingers down, palm facing +y (the other hand); the
-# "axis along the arm" of the randomized rotation is then the vertical.
-DOMINANT_NOMINAL_Q = [0.0, 1.0, 0.0, 0.0]
+# Dominant (right) hand: forearm vertical, fingers down, palm facing the other hand; the "axis
+# along the arm" of the randomized rotation is then the vertical.
+DOMINANT_NOMINAL_Q = hand_orientation(fingers=[0, 0, -1], palm=[0, 1, 0])
 # Facilitating (left) hand: forearm horizontal, fingers toward -y, palm up; the cup stands on the palm.
-FACILITATING_NOMINAL_Q = [0.0, 0.0, 0.7071068, -0.7071068]
+FACILITATING_NOMINAL_Q = hand_orientation(fingers=[0, -1, 0], palm=[0, 0, 1])
 
 
 @register_env("BlockInCup-v1", max_episode_steps=150)
@@ -44,8 +43,10 @@ class BlockInCupEnv(BimanualEnv):
     cup_dims = dict(outer_radius=0.045, inner_radius=0.04, height=0.09, bottom=0.008)
     object_density = 500.0
     success_distance = 0.035
-    # Reward: a1 exp(-|palm - cup mouth|) - a2 |cup - block| - a3 |a|^2 + a4 success
-    reward_weights = (1.0, 2.0, 0.005, 10.0)
+    hand_starts = dict(
+        dominant=HandStart(low=(0.3, -0.2, 0.7), high=(0.7, 0.0, 1.1), q=DOMINANT_NOMINAL_Q, roll=1.57),
+        facilitating=HandStart(low=(0.55, 0.6, 0.8), high=(0.55, 0.6, 0.8), q=FACILITATING_NOMINAL_Q),
+    )
 
     @classmethod
     def cup_paths(cls) -> dict:
@@ -71,14 +72,9 @@ class BlockInCupEnv(BimanualEnv):
 
     def _load_scene(self, options: dict):
         super()._load_scene(options)
-        paths = self.cup_paths()
-        builder = self.scene.create_actor_builder()
-        builder.add_multiple_convex_collisions_from_file(str(paths["collision"]), density=self.object_density)
-        builder.add_visual_from_file(
-            str(paths["visual"]), material=sapien.render.RenderMaterial(base_color=[0.2, 0.45, 0.85, 1])
+        self.cup = mesh_actor(
+            self.scene, self.cup_paths(), "cup", [0.2, 0.45, 0.85, 1], self.object_density, sapien.Pose(p=[0.55, 0.45, 0.8])
         )
-        builder.initial_pose = sapien.Pose(p=[0.55, 0.45, 0.8])
-        self.cup = builder.build(name="cup")
         self.block = actors.build_cube(
             self.scene,
             half_size=self.block_half_size,
@@ -89,37 +85,13 @@ class BlockInCupEnv(BimanualEnv):
         self.block.set_mass(self.object_density * (2 * self.block_half_size) ** 3)
         self.dominant_object, self.facilitating_object = self.block, self.cup
 
-    def _sample_base_poses(self, b: int) -> dict:
-        low, high = torch.tensor([0.3, -0.2, 0.7]), torch.tensor([0.7, 0.0, 1.1])
-        p_d = low + (high - low) * torch.rand(b, 3)
-        roll = (torch.rand(b, 1) * 2 - 1) * 1.57  # about the forearm (local z) axis
-        q_d = se3.quaternion_multiply(
-            torch.tensor(DOMINANT_NOMINAL_Q).expand(b, -1),
-            se3.axis_angle_to_quaternion(roll * torch.tensor([0.0, 0.0, 1.0])),
-        )
-        p_f = torch.tensor([0.55, 0.6, 0.8]).expand(b, -1)
-        q_f = torch.tensor(FACILITATING_NOMINAL_Q).expand(b, -1)
-        return dict(dominant=(p_d, q_d), facilitating=(p_f, q_f))
-
-    def cup_mouth(self) -> torch.Tensor:
-        """World position of the centre of the cup's rim (the cup's +z end)."""
-        pose = self.cup.pose
-        up = torch.tensor([0.0, 0.0, self.cup_dims["height"] / 2], device=self.device).expand(len(pose.p), -1)
-        return pose.p + se3.quaternion_apply(pose.q, up)
-
     def evaluate(self):
         distance = torch.linalg.norm(self.block.pose.p - self.cup.pose.p, dim=-1)
         return dict(success=distance < self.success_distance, fail=self.held_object_fell(), block_cup_distance=distance)
 
-    def compute_dense_reward(self, obs, action, info):
-        a1, a2, a3, a4 = self.reward_weights
-        palm_mouth = torch.linalg.norm(self.dominant.palm_link.pose.p - self.cup_mouth(), dim=-1)
-        return (
-            a1 * torch.exp(-palm_mouth)
-            - a2 * info["block_cup_distance"]
-            - a3 * self.action_penalty(action)
-            + a4 * info["success"].float()
-        )
+    def hand_distance_reward(self, info):
+        mouth = world_point(self.cup, [0, 0, self.cup_dims["height"] / 2])
+        return torch.exp(-torch.linalg.norm(self.dominant.palm_link.pose.p - mouth, dim=-1))
 
-    def compute_normalized_dense_reward(self, obs, action, info):
-        return self.compute_dense_reward(obs, action, info) / (self.reward_weights[0] + self.reward_weights[3])
+    def progress_reward(self, info):
+        return -info["block_cup_distance"]

@@ -1,0 +1,90 @@
+import sapien
+import torch
+
+from mani_skill.utils.registration import register_env
+
+from asymdex_ms.assets import objects
+from asymdex_ms.envs.bimanual import BimanualEnv, hand_orientation, HandStart, world_point
+from asymdex_ms.envs.building import mesh_actor
+from asymdex_ms.envs.grasps import GraspSeed
+from asymdex_ms.envs.tasks.block_in_cup import FACILITATING_NOMINAL_Q, BlockInCupEnv
+
+# Dominant (right) hand: forearm horizontal along +x, palm down, index side toward the other
+# hand; it holds the small cup by its handle in an overhand grip, the cup beside the index finger.
+DOMINANT_NOMINAL_Q = hand_orientation(fingers=[1, 0, 0], palm=[0, 0, -1])
+
+
+@register_env("Stack-v1", max_episode_steps=150)
+class StackEnv(BimanualEnv):
+    """
+    **Task Description:**
+    Each floating Shadow hand holds a cup in the air, with no table: the dominant (right) hand a
+    small measuring cup by its handle, the facilitating (left) hand an open cup standing on its palm. They must align the cups so that the small one slides into the other, down to its bottom.
+
+    **Randomizations:**
+    - dominant hand base position x ~ U(0.3, 0.7), y ~ U(-0.2, 0.0), z ~ U(0.7, 1.1)
+    - dominant hand base rotated about its forearm axis by U(-1.57, 1.57) rad
+    - facilitating hand base fixed at [0.55, 0.6, 0.8]
+    - both cups start in their hands' grasps (held by contact and friction only)
+
+    **Success Conditions:**
+    - the cup centres are within 0.02 m (the small cup nested within 4 mm of the other's bottom).
+
+    **Failure:** either cup falls to the ground (episodes also end at the time limit: 150 control
+    steps = 2.5 s at 60 Hz).
+
+    Objects: facilitating cup as in BlockInCup-v1 (outer diameter 0.09 m, inner 0.08 m, height
+    0.09 m, bottom 0.008 m); dominant cup outer diameter 0.07 m, inner 0.062 m, height 0.104 m,
+    bottom 0.005 m, with a 0.14 m long, 0.014 m square handle flush with its rim. Nested, the small
+    cup's rim stands only 0.022 m above the other's: too little for fingers, so the hand holds the
+    handle and its fist stays outside the outer cup.
+    Both have concave collision from coacd convex parts.
+    """
+
+    cup_dims = dict(
+        facilitating=BlockInCupEnv.cup_dims,
+        dominant=dict(outer_radius=0.035, inner_radius=0.031, height=0.104, bottom=0.005, handle=(0.14, 0.014, 0.014)),
+    )
+    object_density = 500.0
+    success_distance = 0.02
+    camera_look_at = ([1.4, -0.1, 1.15], [0.74, 0.2, 0.8])
+    hand_starts = dict(
+        dominant=HandStart(low=(0.3, -0.2, 0.7), high=(0.7, 0.0, 1.1), q=DOMINANT_NOMINAL_Q, roll=1.57),
+        facilitating=HandStart(low=(0.55, 0.6, 0.8), high=(0.55, 0.6, 0.8), q=FACILITATING_NOMINAL_Q),
+    )
+
+    @classmethod
+    def cup_paths(cls) -> dict:
+        return {role: objects.cup(**dims) for role, dims in cls.cup_dims.items()}
+
+    grasp_seeds = dict(
+        dominant=GraspSeed(
+            # the fingers wrapped around the handle, which lies across them; the cup (upright) hangs
+            # beyond the index finger, the thumb stays open above its rim
+            object_in_base=[0.101, -0.072, 0.38, 0.7071068, -0.7071068, 0.0, 0.0],
+            close=dict(FFJ2=1.3, FFJ1=1.5, MFJ2=1.3, MFJ1=1.5, RFJ2=1.3, RFJ1=1.5, LFJ2=1.3, LFJ1=1.5),
+        ),
+        facilitating=BlockInCupEnv.grasp_seeds["facilitating"],
+    )
+
+    def _load_scene(self, options: dict):
+        super()._load_scene(options)
+        paths = self.cup_paths()
+        self.cup_f = mesh_actor(
+            self.scene, paths["facilitating"], "cup_f", [0.2, 0.45, 0.85, 1], self.object_density, sapien.Pose(p=[0.55, 0.45, 0.8])
+        )
+        self.cup_d = mesh_actor(
+            self.scene, paths["dominant"], "cup_d", [0.9, 0.35, 0.1, 1], self.object_density, sapien.Pose(p=[0.8, 0.0, 0.9])
+        )
+        self.dominant_object, self.facilitating_object = self.cup_d, self.cup_f
+
+    def evaluate(self):
+        distance = torch.linalg.norm(self.cup_d.pose.p - self.cup_f.pose.p, dim=-1)
+        return dict(success=distance < self.success_distance, fail=self.held_object_fell(), cup_distance=distance)
+
+    def hand_distance_reward(self, info):
+        mouth = world_point(self.cup_f, [0, 0, self.cup_dims["facilitating"]["height"] / 2])
+        return torch.exp(-torch.linalg.norm(self.dominant.palm_link.pose.p - mouth, dim=-1))
+
+    def progress_reward(self, info):
+        return -info["cup_distance"]
