@@ -4,7 +4,7 @@ import pytest
 import asymdex_ms  # noqa: F401  (registers the envs)
 
 # The floating Shadow-hand tasks; the suite-wide tests run on each of them.
-SHADOW_TASKS = ["BlockInCup-v1", "Stack-v1"]
+SHADOW_TASKS = ["BlockInCup-v1", "Stack-v1", "BottleCap-v1", "Switch-v1"]
 
 
 def make(env_id="BlockInCup-v1", **kwargs):

@@ -31,7 +31,8 @@ def test_state_dict_names_the_flat_state(env_factory, space):
 
 
 @pytest.mark.parametrize("env_id, dominant_object, facilitating_object", [
-    ("BlockInCup-v1", "block", "cup"), ("Stack-v1", "cup_d", "cup_f"),
+    ("BlockInCup-v1", "block", "cup"), ("Stack-v1", "cup_d", "cup_f"), ("BottleCap-v1", "cap", "bottle"),
+    ("Switch-v1", "button", "switch"),
 ])  # fmt: skip
 def test_roles_are_exposed(env_factory, env_id, dominant_object, facilitating_object):
     u = env_factory(env_id).unwrapped
@@ -120,16 +121,20 @@ def test_state_round_trip(env_factory, env_id):
 
 @pytest.mark.parametrize("env_id", SHADOW_TASKS)
 def test_first_steps_are_calm(env_factory, env_id):
-    """Nothing starts intersecting: with zero actions the hands and objects barely move."""
+    """Nothing starts intersecting: with zero actions the objects move < 2 cm in the first 10 steps
+    (an intersection at reset throws them at > 1 m/s). Grasps are made with the hand at its nominal
+    pose, so at a rolled start a held object first settles: up to ~1.7 cm at the bottle's cap.
+    Displacement, not velocity: PhysX reports ~0.2 m/s of contact jitter on the held bottle."""
     env = env_factory(env_id, space="sym")
+    u = env.unwrapped
     for seed in range(3):
-        obs0, _ = env.reset(seed=seed)
+        env.reset(seed=seed)
+        start = [obj.pose.p.clone() for obj in (u.dominant_object, u.facilitating_object)]
         for _ in range(10):
             obs, *_ = env.step(torch.zeros(env.action_space.shape))
         assert torch.isfinite(obs).all()
-        u = env.unwrapped
-        for obj in (u.dominant_object, u.facilitating_object):
-            assert obj.linear_velocity.norm() < 0.05
+        for obj, p in zip((u.dominant_object, u.facilitating_object), start):
+            assert (obj.pose.p - p).norm() < 0.02, (seed, obj.name)
 
 
 def test_nan_action_raises(env_factory):

@@ -12,9 +12,15 @@ from conftest import SHADOW_TASKS
 
 from asymdex_ms.envs import se3
 from asymdex_ms.envs.bimanual import ROLES
+from asymdex_ms.envs.spaces import SPACES
 from asymdex_ms.envs.relative_control import relative_pose
 
 SECONDS, POSITION_AMPLITUDE, ROTATION_AMPLITUDE = 3.0, 0.08, 0.4
+
+
+def _in_hand(u, role):
+    base, obj = getattr(u, role).base_link.pose, getattr(u, f"{role}_object").pose
+    return relative_pose(base.p, base.q, obj.p, obj.q)
 
 
 def held_drift(env, seed):
@@ -26,11 +32,14 @@ def held_drift(env, seed):
     phases = 2 * math.pi * torch.rand(2, 2, 6, generator=g)
 
     def in_hand(role):
-        base, obj = getattr(u, role).base_link.pose, getattr(u, f"{role}_object").pose
-        return relative_pose(base.p, base.q, obj.p, obj.q)
+        return _in_hand(u, role)
 
-    start = {role: in_hand(role) for role in ROLES}
-    worst = {role: [0.0, 0.0] for role in ROLES}
+    held = [role for role in ROLES if role in u.grasps]  # roles that start holding their object
+    for role in set(ROLES) - set(held):  # a hand that holds nothing is lifted out of the way
+        u._base_target[role][0][:, 2] += 0.5
+    u.start_in_grasps(u.grasps)
+    start = {role: in_hand(role) for role in held}
+    worst = {role: [0.0, 0.0] for role in held}
     dt = 1.0 / u.control_freq
     for i in range(int(SECONDS * u.control_freq)):
         parts = {name: torch.zeros(1, size) for name, size in sizes.items()}
@@ -40,7 +49,7 @@ def held_drift(env, seed):
             parts[f"{role}_base"][0, :3] = velocity[:3] * POSITION_AMPLITUDE * dt / u.base_position_scale
             parts[f"{role}_base"][0, 3:] = velocity[3:] * ROTATION_AMPLITUDE * dt / u.base_rotation_scale
         env.step(torch.cat(list(parts.values()), dim=-1))
-        for role in ROLES:
+        for role in held:
             p, q = in_hand(role)
             worst[role][0] = max(worst[role][0], (p - start[role][0]).norm().item())
             worst[role][1] = max(worst[role][1], math.degrees(se3.rotation_error(q, start[role][1]).norm().item()))
@@ -58,3 +67,18 @@ def test_grasps_hold_while_the_bases_move(env_factory, env_id, seed):
     for role, (distance, angle) in worst.items():
         assert distance < 0.01 and angle < 5.0, (role, distance, angle)
     assert moved < 0.02  # the base really followed its (moving) target
+
+
+@pytest.mark.parametrize("env_id", SHADOW_TASKS)
+def test_grasps_hold_at_rest_in_every_space(env_factory, env_id):
+    """With zero actions the start grasps hold in all four spaces (the spaces act on different
+    targets, so a grasp's targets must not depend on which are acted)."""
+    for space in SPACES:
+        env = env_factory(env_id, space=space)
+        env.reset(seed=0)
+        u = env.unwrapped
+        start = {role: _in_hand(u, role)[0] for role in u.grasps}
+        for _ in range(30):
+            env.step(torch.zeros(env.action_space.shape))
+        for role, p in start.items():
+            assert (_in_hand(u, role)[0] - p).norm() < 0.01, (space, role)  # the drift test's bound

@@ -2,6 +2,8 @@
 import sapien
 import torch
 
+from asymdex_ms.envs import se3
+
 
 def _clear_the_hands(u):
     """Move both hand bases (and so the hands) 1 m up, out of the objects' way."""
@@ -33,3 +35,56 @@ def test_stack_cups_nest(env_factory):
         reward = u.compute_dense_reward(None, torch.zeros(env.action_space.shape), info)
         assert torch.allclose(reward, expected, atol=1e-3)
         assert torch.allclose(u.compute_normalized_dense_reward(None, torch.zeros(env.action_space.shape), info), reward / 11)
+
+
+def _hold_still_then_push(env, push) -> dict:
+    """Reset, hold the object still for 0.5 s (its joint must stay seated), then call ``push``
+    before every physics substep for up to 0.5 s, stopping at success as an episode would."""
+    u = env.unwrapped
+    zero = torch.zeros(env.action_space.shape)
+    env.reset(seed=0)
+    for _ in range(30):
+        env.step(zero)
+    assert u.facilitating_object.articulation.qpos.abs().max() < 1e-3
+    u._before_simulation_step = push
+    try:
+        for _ in range(30):
+            env.step(zero)
+            info = u.evaluate()
+            if info["success"]:
+                break
+    finally:
+        del u._before_simulation_step
+    assert not info["fail"]  # the object is still in the hand
+    return info
+
+
+def test_bottle_cap_comes_off_only_when_pulled(env_factory):
+    """Pulled along the bottle axis, the cap stays below the detent's 1 N and comes off above it."""
+    env = env_factory("BottleCap-v1")
+    u = env.unwrapped
+    for pull, comes_off in ((0.5, False), (3.0, True)):
+
+        def pull_cap(force=pull):
+            axis = se3.quaternion_apply(u.bottle.pose.q, torch.tensor([[0.0, 0.0, 1.0]]))[0]
+            u.cap._objs[0].add_force_torque((force * axis).numpy(), [0.0, 0.0, 0.0])
+
+        info = _hold_still_then_push(env, pull_cap)
+        assert bool(info["success"]) == comes_off, (pull, info["cap_off_seat"])
+
+
+def test_switch_button_turns_only_when_pressed(env_factory):
+    """Pressed on its raised end, the rocker stays below the detent's torque and turns past the
+    success angle above it."""
+    env = env_factory("Switch-v1")
+    u = env.unwrapped
+    for push, turns in ((0.2, False), (2.0, True)):
+
+        def press(force=push):
+            pose = u.button.pose  # the raised (+x) end of the rocker, pushed into the housing (-z)
+            end = pose.p + se3.quaternion_apply(pose.q, torch.tensor([[u.rocker_half_size[0], 0.0, 0.0]]))
+            inward = se3.quaternion_apply(u.switch.pose.q, torch.tensor([[0.0, 0.0, -1.0]]))
+            u.button._objs[0].add_force_at_point((force * inward)[0].numpy(), end[0].numpy())
+
+        info = _hold_still_then_push(env, press)
+        assert bool(info["success"]) == turns, (push, info["button_angle"])

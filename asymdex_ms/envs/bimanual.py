@@ -9,7 +9,10 @@ bases start (``hand_starts``), the grasps that hold the objects at reset (``gras
 - the ``space`` kwarg (sym / asym / rel / asymdex) sets the flat Box action and the observation.
 - actions change persistent targets: finger joint targets and hand base pose targets. Base
   targets are changed in the world (sym, asym) or through the relative controller (Eq. 1).
-- held objects start in the hands in a grasp that holds by contact and friction alone.
+- held objects start in the hands in a grasp that holds by contact and friction alone. A role
+  without a grasp seed starts with an open hand (e.g. the dominant hand that must reach a cap).
+- an object may be an actor or a link of an articulated object (a bottle and its cap); an
+  articulated object held by a hand is placed by its root link, with its joints at 0.
 """
 import inspect
 from dataclasses import dataclass
@@ -23,6 +26,7 @@ from mani_skill.envs.sapien_env import BaseEnv
 from mani_skill.sensors.camera import CameraConfig
 from mani_skill.utils import sapien_utils
 from mani_skill.utils.building.ground import build_ground
+from mani_skill.utils.structs.link import Link
 from mani_skill.utils.structs.pose import Pose
 from mani_skill.utils.structs.types import GPUMemoryConfig, SimConfig
 
@@ -51,7 +55,7 @@ class BimanualEnv(BaseEnv):
     # Where the cameras (observation and render) stand and look: (eye, target) in the world.
     camera_look_at = ([1.25, 0.35, 1.05], [0.5, 0.15, 0.68])
     hand_starts: dict  # role -> HandStart: where each hand base starts an episode
-    grasp_seeds: dict  # role -> GraspSeed, set by each task (see grasps.py)
+    grasp_seeds: dict  # role -> GraspSeed for the roles that hold their object at reset (see grasps.py)
     # Appendix C's reward: a1 R_hand_distance + a2 R_progress - a3 |a|^2 + a4 success
     reward_weights: tuple = (1.0, 2.0, 0.005, 10.0)
 
@@ -132,26 +136,28 @@ class BimanualEnv(BaseEnv):
             self.start_in_grasps(self.grasps, env_idx)
 
     def start_in_grasps(self, grasps: dict, env_idx: torch.Tensor = None):
-        """Put each hand at its base target in its grasp, with its object in the hand, at rest."""
+        """Put each hand at its base target, in its grasp with its object in the hand, or open
+        if its role has no grasp; everything at rest."""
         env_idx = torch.arange(self.num_envs, device=self.device) if env_idx is None else env_idx
         b = len(env_idx)
         with torch.device(self.device):
             for role in ROLES:
-                agent, grasp = self._role(role), grasps[role]
+                agent, grasp = self._role(role), grasps.get(role)
                 p, q = self._base_target[role][0][env_idx], self._base_target[role][1][env_idx]
-                hand_qpos = torch.tensor([grasp.hand_qpos[j] for j in agent.hand_joint_names])
+                hand_qpos = torch.tensor([grasp.hand_qpos[j] if grasp else 0.0 for j in agent.hand_joint_names])
                 qpos = agent.compose_qpos(p, q, hand_qpos.expand(b, -1))
                 agent.robot.set_qpos(qpos)
                 self._base_joint_target[role][env_idx] = qpos[:, agent.root_qpos_index]
                 agent.robot.set_qvel(torch.zeros(b, agent.robot.max_dof))
-                self._finger_target[role][env_idx] = torch.tensor(
-                    [grasp.finger_targets.get(j, 0.0) for j in agent.action_joint_names]
+                target = torch.tensor(
+                    [grasp.finger_targets.get(j, 0.0) if grasp else 0.0 for j in agent.action_joint_names]
                 )
-                obj = torch.tensor(grasp.object_in_base).expand(b, -1)
-                held = getattr(self, f"{role}_object")
-                held.set_pose(Pose.create_from_pq(*se3.pose_mul(p, q, obj[:, :3], obj[:, 3:])))
-                held.set_linear_velocity(torch.zeros(b, 3))
-                held.set_angular_velocity(torch.zeros(b, 3))
+                low, high = self._finger_limits[role]
+                self._finger_target[role][env_idx] = torch.maximum(torch.minimum(target, high), low)
+                if grasp:
+                    obj = torch.tensor(grasp.object_in_base).expand(b, -1)
+                    pose = Pose.create_from_pq(*se3.pose_mul(p, q, obj[:, :3], obj[:, 3:]))
+                    place_at_rest(getattr(self, f"{role}_object"), pose)
 
     def _allocate_targets(self):
         """The persistent targets that actions change (see the module docstring)."""
@@ -317,8 +323,29 @@ class BimanualEnv(BaseEnv):
             self.facilitating_object.pose.p[:, 2] < self.fall_height
         )
 
+    def pinch_distance(self, point: torch.Tensor) -> torch.Tensor:
+        """|index tip - point| + |thumb tip - point| of the dominant hand (the paper's reaching term)."""
+        tips = self.dominant.tip_links
+        return torch.linalg.norm(tips["fftip"].pose.p - point, dim=-1) + torch.linalg.norm(tips["thtip"].pose.p - point, dim=-1)
+
     def action_penalty(self, action: torch.Tensor) -> torch.Tensor:
         return (action**2).sum(dim=-1)
+
+
+def place_at_rest(obj, pose: Pose):
+    """Put an actor, or an articulated object by its root link (joints at 0), at ``pose``, at rest."""
+    n, device = len(pose.p), pose.p.device
+    if isinstance(obj, Link):
+        art = obj.articulation
+        art.set_root_pose(pose)
+        art.set_root_linear_velocity(torch.zeros(n, 3, device=device))
+        art.set_root_angular_velocity(torch.zeros(n, 3, device=device))
+        art.set_qpos(torch.zeros(n, art.max_dof, device=device))
+        art.set_qvel(torch.zeros(n, art.max_dof, device=device))
+    else:
+        obj.set_pose(pose)
+        obj.set_linear_velocity(torch.zeros(n, 3, device=device))
+        obj.set_angular_velocity(torch.zeros(n, 3, device=device))
 
 
 def world_point(obj, local) -> torch.Tensor:

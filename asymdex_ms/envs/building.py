@@ -1,7 +1,9 @@
-"""Scene-building pieces that several tasks share."""
+"""Scene-building pieces that several tasks share: a mesh object with concave collision, and a
+passive joint held in its seat by a detent."""
 import sapien
 
 from mani_skill.utils.structs.actor import Actor
+from mani_skill.utils.structs.articulation_joint import ArticulationJoint
 
 
 def mesh_actor(scene, paths: dict, name: str, color, density: float, initial_pose: sapien.Pose) -> Actor:
@@ -11,3 +13,16 @@ def mesh_actor(scene, paths: dict, name: str, color, density: float, initial_pos
     builder.add_visual_from_file(str(paths["visual"]), material=sapien.render.RenderMaterial(base_color=color))
     builder.initial_pose = initial_pose
     return builder.build(name=name)
+
+
+def seat_with_detent(joint: ArticulationJoint, force: float, stiffness: float = 5000.0, damping: float = 20.0):
+    """Hold a passive joint at 0 (its seat) with a stiff spring whose force is capped at ``force``
+    (N, or N m if revolute): it stays put under small loads and gives way to a push or pull
+    beyond ``force``, which it then resists with ``force``; let go, it slides back.
+
+    Measured: PhysX's joint friction scales with the joint's constraint force, and a 14 g cap slid
+    under its own weight even with coefficient 1. A pure damping drive (Coulomb-like friction) let
+    a 5 g cap in the held bottle creep 1 cm in 0.5 s under the grasp's contact jitter. The spring
+    keeps it within 0.1 mm.
+    """
+    joint.set_drive_properties(stiffness=stiffness, damping=damping, force_limit=force)

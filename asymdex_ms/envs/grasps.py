@@ -1,6 +1,6 @@
 """The grasps that hold each task's objects when an episode starts, and how they are made.
 
-A task gives a ``GraspSeed`` per role: where its object is put against the open hand and the finger
+A task gives a ``GraspSeed`` for each role that holds its object at reset: where its object is put against the open hand and the finger
 targets that close the hand. ``synthesize`` simulates the closing (object weightless, so it is
 not dropped before the fingers meet it), lets gravity act, and stores the settled state: hand
 joint positions, finger targets and the object's pose in the hand base frame. Resets start from
@@ -17,6 +17,7 @@ import torch
 import tyro
 
 from mani_skill import logger
+from mani_skill.utils.structs.link import Link
 
 GRASP_DIR = Path(__file__).parent / "tasks" / "grasps"
 
@@ -58,6 +59,12 @@ def load_grasps(task_module: str, seeds: dict, hand_joints: dict) -> dict:
     return {role: Grasp(**g) for role, g in json.loads(path.read_text()).items()}
 
 
+def _set_gravity(obj, on: bool):
+    """Gravity on or off for an actor, or for every link of the articulated object a link belongs to."""
+    for body in obj.articulation.links if isinstance(obj, Link) else [obj]:
+        body.disable_gravity = not on
+
+
 def synthesize(env_id: str = "BlockInCup-v1", close_s: float = 0.75, settle_s: float = 0.5) -> Path:
     """Close each hand on its object from the task's seeds and store the settled grasps."""
     import gymnasium as gym
@@ -77,14 +84,14 @@ def synthesize(env_id: str = "BlockInCup-v1", close_s: float = 0.75, settle_s: f
     closed = {role: u._finger_target[role].clone() for role in seeds}
     zero = torch.zeros(env.action_space.shape)
     for obj in objs.values():
-        obj.disable_gravity = True
+        _set_gravity(obj, False)
     steps = int(close_s * u.control_freq)
     for i in range(steps):  # close gradually, so the fingers meet the object without knocking it away
         for role in seeds:
             u._finger_target[role] = closed[role] * (i + 1) / steps
         env.step(zero)
     for obj in objs.values():
-        obj.disable_gravity = False
+        _set_gravity(obj, True)
     for _ in range(int(settle_s * u.control_freq)):
         env.step(zero)
     grasps = {}
@@ -93,7 +100,8 @@ def synthesize(env_id: str = "BlockInCup-v1", close_s: float = 0.75, settle_s: f
         base = agent.base_link.pose
         rel = torch.cat(relative_pose(base.p, base.q, obj.pose.p, obj.pose.q), dim=-1)[0]
         qpos = dict(zip(agent.hand_joint_names, agent.hand_qpos()[0].tolist()))
-        grasps[role] = asdict(Grasp(qpos, seeds[role].finger_targets, rel.tolist()))
+        targets = dict(zip(agent.action_joint_names, closed[role][0].tolist()))  # within the joint limits
+        grasps[role] = asdict(Grasp(qpos, targets, rel.tolist()))
     path = grasp_file(type(u).__module__)
     env.close()
     path.parent.mkdir(parents=True, exist_ok=True)

@@ -1,0 +1,119 @@
+import sapien
+import torch
+
+from mani_skill.utils.registration import register_env
+
+from asymdex_ms.envs.bimanual import BimanualEnv, HandStart, hand_orientation, world_point
+from asymdex_ms.envs.building import seat_with_detent
+from asymdex_ms.envs.grasps import GraspSeed
+
+# Both forearms horizontal and pointing at each other along y, as the bases are 0.8 m apart in y.
+# Dominant (right) hand: palm down, reaching over the bottle.
+DOMINANT_NOMINAL_Q = hand_orientation(fingers=[0, 1, 0], palm=[0, 0, -1])
+# Facilitating (left) hand: palm up, the bottle lying across it, the cap past the little finger.
+FACILITATING_NOMINAL_Q = hand_orientation(fingers=[0, -1, 0], palm=[0, 0, 1])
+# Cylinders in SAPIEN run along x; this pose turns them along the bottle's z axis.
+ALONG_Z = [0.7071068, 0.0, -0.7071068, 0.0]
+
+
+@register_env("BottleCap-v1", max_episode_steps=125)
+class BottleCapEnv(BimanualEnv):
+    """
+    **Task Description:**
+    The facilitating (left) Shadow hand holds a capped bottle in the air, with no table; the
+    dominant (right) hand starts open just above it and must take the cap off the bottle.
+
+    **Randomizations:**
+    - dominant hand base position x ~ U(0.58, 0.62), y ~ U(-0.21, -0.19), z ~ U(0.58, 0.62),
+      rotated about its forearm axis by U(-1.0, 1.0) rad
+    - facilitating hand base position x ~ U(0.53, 0.57), y ~ U(0.59, 0.61), z ~ U(0.43, 0.45),
+      rotated about its forearm axis by U(-0.5, 0.5) rad
+    - the bottle starts in the facilitating hand's grasp (held by contact and friction only)
+
+    **Success Conditions:**
+    - the cap is 0.05 m or more away from its seat on the bottle.
+
+    **Failure:** the bottle falls to the ground (episodes also end at the time limit: 125 control
+    steps, Bi-DexHands' length for this task, ~2.1 s at 60 Hz).
+
+    Objects: an articulated wide-mouthed bottle (0.1 kg), 0.094 m long: body 0.084 m diameter and
+    0.07 m long, neck 0.028 m diameter, cap 0.036 m diameter and 0.018 m tall (4.6 g). The cap
+    sits on a prismatic joint along the bottle axis (0 to 0.08 m), seated by a detent
+    (``building.seat_with_detent``): a spring toward the seat capped at ``cap_hold_force`` = 1 N
+    (~20x its weight). Tilting and shaking the bottle leave it
+    seated (< 0.1 mm); a pull along the axis beyond 1 N slides it off, and it slides back if let go
+    before the success distance. There is no thread: twisting alone does not loosen it.
+    """
+
+    body_radius, body_half_length = 0.042, 0.035
+    neck_radius, neck_half_length = 0.014, 0.006
+    cap_radius, cap_half_length = 0.018, 0.009
+    cap_seat = 0.05  # cap centre on the bottle axis when seated (it covers the neck's top)
+    cap_travel = 0.08
+    cap_hold_force = 1.0
+    object_density = 250.0
+    success_distance = 0.05
+    # R_hand_distance = (1 - (|index tip - cap| + |thumb tip - cap|))^3, R_progress = |cap - bottle top|;
+    # a2 is larger than in the cup tasks as the progress term only spans 0 to 0.05 m before success
+    reward_weights = (1.0, 10.0, 0.005, 10.0)
+    camera_look_at = ([0.05, -0.05, 0.85], [0.52, 0.2, 0.52])
+    hand_starts = dict(
+        dominant=HandStart(low=(0.58, -0.21, 0.58), high=(0.62, -0.19, 0.62), q=DOMINANT_NOMINAL_Q, roll=1.0),
+        facilitating=HandStart(low=(0.53, 0.59, 0.43), high=(0.57, 0.61, 0.45), q=FACILITATING_NOMINAL_Q, roll=0.5),
+    )
+    grasp_seeds = dict(
+        facilitating=GraspSeed(
+            # the bottle axis along the hand's x (across the palm), the fingers and thumb around it
+            object_in_base=[-0.005, -0.054, 0.382, 0.7071068, 0.0, 0.7071068, 0.0],
+            close=dict(
+                FFJ2=1.35, FFJ1=1.35, MFJ2=1.35, MFJ1=1.35, RFJ2=1.35, RFJ1=1.35, LFJ2=1.35, LFJ1=1.35,
+                THJ4=1.0, THJ3=0.9, THJ1=0.4,
+            ),
+        ),
+    )
+
+    def _load_scene(self, options: dict):
+        super()._load_scene(options)
+        glass = sapien.render.RenderMaterial(base_color=[0.3, 0.7, 0.5, 1])
+        red = sapien.render.RenderMaterial(base_color=[0.85, 0.15, 0.1, 1])
+        builder = self.scene.create_articulation_builder()
+        builder.initial_pose = sapien.Pose(p=[0.55, 0.26, 0.5])
+        body = builder.create_link_builder()
+        body.set_name("bottle")
+        for radius, half_length, z in [
+            (self.body_radius, self.body_half_length, 0.0),
+            (self.neck_radius, self.neck_half_length, self.body_half_length + self.neck_half_length),
+        ]:
+            pose = sapien.Pose(p=[0, 0, z], q=ALONG_Z)
+            body.add_cylinder_collision(pose, radius, half_length, density=self.object_density)
+            body.add_cylinder_visual(pose, radius, half_length, material=glass)
+        cap = builder.create_link_builder(body)
+        cap.set_name("cap")
+        cap.set_joint_name("cap_joint")
+        cap.add_cylinder_collision(sapien.Pose(q=ALONG_Z), self.cap_radius, self.cap_half_length, density=self.object_density)
+        cap.add_cylinder_visual(sapien.Pose(q=ALONG_Z), self.cap_radius, self.cap_half_length, material=red)
+        # the joint's axis is its frame's x: turned onto the bottle axis, the cap frame stays the bottle's
+        cap.set_joint_properties(
+            "prismatic",
+            limits=[[0.0, self.cap_travel]],
+            pose_in_parent=sapien.Pose(p=[0, 0, self.cap_seat], q=ALONG_Z),
+            pose_in_child=sapien.Pose(q=ALONG_Z),
+        )
+        bottle = builder.build(name="bottle")
+        seat_with_detent(bottle.active_joints[0], self.cap_hold_force)
+        self.bottle, self.cap = bottle.links
+        self.dominant_object, self.facilitating_object = self.cap, self.bottle
+
+    def bottle_top(self) -> torch.Tensor:
+        """World position of the cap's seat."""
+        return world_point(self.bottle, [0.0, 0.0, self.cap_seat])
+
+    def evaluate(self):
+        off_seat = torch.linalg.norm(self.cap.pose.p - self.bottle_top(), dim=-1)
+        return dict(success=off_seat >= self.success_distance, fail=self.held_object_fell(), cap_off_seat=off_seat)
+
+    def hand_distance_reward(self, info):
+        return (1 - self.pinch_distance(self.cap.pose.p)) ** 3
+
+    def progress_reward(self, info):
+        return info["cap_off_seat"]

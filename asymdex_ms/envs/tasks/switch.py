@@ -1,0 +1,103 @@
+import math
+
+import sapien
+
+from mani_skill.utils.registration import register_env
+
+from asymdex_ms.envs.bimanual import BimanualEnv, HandStart, hand_orientation
+from asymdex_ms.envs.building import seat_with_detent
+from asymdex_ms.envs.tasks.bottle_cap import ALONG_Z, BottleCapEnv
+
+# Both forearms horizontal along +x, side by side (the bases are 0.1-0.5 m apart in y).
+# Dominant (right) hand: palm down, its index side toward the other hand.
+DOMINANT_NOMINAL_Q = hand_orientation(fingers=[1, 0, 0], palm=[0, 0, -1])
+# Facilitating (left) hand: palm up, the switch across it, its rocker end toward the dominant hand.
+FACILITATING_NOMINAL_Q = hand_orientation(fingers=[1, 0, 0], palm=[0, 0, 1])
+
+
+def _rotation_y(angle: float) -> list:
+    return [math.cos(angle / 2), 0.0, math.sin(angle / 2), 0.0]
+
+
+@register_env("Switch-v1", max_episode_steps=125)
+class SwitchEnv(BimanualEnv):
+    """
+    **Task Description:**
+    The facilitating (left) Shadow hand holds a switch in the air, with no table; the dominant
+    (right) hand starts open beside it and must press the switch's rocker button over.
+
+    **Randomizations:**
+    - dominant hand base position x ~ U(0.2, 0.6), y ~ U(-0.25, -0.05), z ~ U(0.5, 0.9),
+      rotated about its forearm axis by U(-1.0, 1.0) rad
+    - facilitating hand base position x ~ U(0.2, 0.6), y ~ U(0.05, 0.25), z ~ U(0.41, 0.81),
+      rotated about its forearm axis by U(-1.0, 1.0) rad
+    - the switch starts in the facilitating hand's grasp (held by contact and friction only)
+
+    **Success Conditions:**
+    - the button is rotated 0.3585 rad (of its 0 to 0.5585 rad range).
+
+    **Failure:** the switch falls to the ground (episodes also end at the time limit: 125 control
+    steps, ~2.1 s at 60 Hz).
+
+    Objects: an articulated switch. Its housing is the BottleCap-v1 bottle body (0.084 m diameter,
+    0.07 m long, held the same way); on its end face a 0.036 x 0.024 x 0.008 m rocker on a revolute
+    joint from 0 to 0.5585 rad, tilted +0.28 rad at 0 (that end raised) and level at mid-range.
+    The rocker is momentary: a detent (``building.seat_with_detent``) holds it at 0 up to
+    ``button_hold_torque`` = 0.01 N m (a 0.55 N push at its end) and returns it when let go.
+    """
+
+    housing_radius, housing_half_length = BottleCapEnv.body_radius, BottleCapEnv.body_half_length
+    rocker_half_size = (0.018, 0.012, 0.004)
+    pivot_height = 0.006  # pivot above the end face, so the tilted rocker clears it
+    button_range = 0.5585
+    success_angle = 0.3585
+    button_hold_torque = 0.01
+    object_density = 150.0  # a light plastic housing (58 g)
+    camera_look_at = ([0.95, -0.55, 1.05], [0.45, 0.0, 0.66])
+    hand_starts = dict(
+        dominant=HandStart(low=(0.2, -0.25, 0.5), high=(0.6, -0.05, 0.9), q=DOMINANT_NOMINAL_Q, roll=1.0),
+        facilitating=HandStart(low=(0.2, 0.05, 0.41), high=(0.6, 0.25, 0.81), q=FACILITATING_NOMINAL_Q, roll=1.0),
+    )
+    grasp_seeds = dict(facilitating=BottleCapEnv.grasp_seeds["facilitating"])
+
+    def _load_scene(self, options: dict):
+        super()._load_scene(options)
+        builder = self.scene.create_articulation_builder()
+        builder.initial_pose = sapien.Pose(p=[0.75, 0.15, 0.5])
+        body = builder.create_link_builder()
+        body.set_name("switch")
+        pose = sapien.Pose(q=ALONG_Z)
+        body.add_cylinder_collision(pose, self.housing_radius, self.housing_half_length, density=self.object_density)
+        body.add_cylinder_visual(pose, self.housing_radius, self.housing_half_length, material=sapien.render.RenderMaterial(base_color=[0.85, 0.85, 0.8, 1]))
+        rocker = builder.create_link_builder(body)
+        rocker.set_name("button")
+        rocker.set_joint_name("button_joint")
+        half = self.rocker_half_size
+        rocker.add_box_collision(sapien.Pose([0, 0, half[2]]), half, density=self.object_density)
+        rocker.add_box_visual(sapien.Pose([0, 0, half[2]]), half, material=sapien.render.RenderMaterial(base_color=[0.1, 0.6, 0.9, 1]))
+        # The joint's axis is its frame's x, turned onto the housing's y; at 0 the rocker is tilted
+        # by half its range so that its +x end stands out, and pressing that end in turns it positive.
+        pivot = [0.0, 0.0, self.housing_half_length + self.pivot_height]
+        joint_frame = sapien.Pose(pivot, [0.7071068, 0.0, 0.0, 0.7071068])
+        rocker_at_zero = sapien.Pose(pivot, _rotation_y(-self.button_range / 2))
+        rocker.set_joint_properties(
+            "revolute",
+            limits=[[0.0, self.button_range]],
+            pose_in_parent=joint_frame,
+            pose_in_child=(joint_frame.inv() * rocker_at_zero).inv(),
+        )
+        switch = builder.build(name="switch")
+        self.button_joint = switch.active_joints[0]
+        seat_with_detent(self.button_joint, self.button_hold_torque)
+        self.switch, self.button = switch.links
+        self.dominant_object, self.facilitating_object = self.button, self.switch
+
+    def evaluate(self):
+        angle = self.button_joint.qpos
+        return dict(success=angle >= self.success_angle, fail=self.held_object_fell(), button_angle=angle)
+
+    def hand_distance_reward(self, info):
+        return (1 - self.pinch_distance(self.button.pose.p)) ** 3
+
+    def progress_reward(self, info):
+        return 2 * info["button_angle"]
