@@ -31,14 +31,11 @@ def held_drift(env, seed):
     freqs = 0.3 + 0.7 * torch.rand(2, 2, 6, generator=g)  # role, two sinusoids, 6 axes (Hz)
     phases = 2 * math.pi * torch.rand(2, 2, 6, generator=g)
 
-    def in_hand(role):
-        return _in_hand(u, role)
-
     held = [role for role in ROLES if role in u.grasps]  # roles that start holding their object
     for role in set(ROLES) - set(held):  # a hand that holds nothing is lifted out of the way
         u._base_target[role][0][:, 2] += 0.5
     u.start_in_grasps(u.grasps)
-    start = {role: in_hand(role) for role in held}
+    start = {role: _in_hand(u, role) for role in held}
     worst = {role: [0.0, 0.0] for role in held}
     dt = 1.0 / u.control_freq
     for i in range(int(SECONDS * u.control_freq)):
@@ -50,7 +47,7 @@ def held_drift(env, seed):
             parts[f"{role}_base"][0, 3:] = velocity[3:] * ROTATION_AMPLITUDE * dt / u.base_rotation_scale
         env.step(torch.cat(list(parts.values()), dim=-1))
         for role in held:
-            p, q = in_hand(role)
+            p, q = _in_hand(u, role)
             worst[role][0] = max(worst[role][0], (p - start[role][0]).norm().item())
             worst[role][1] = max(worst[role][1], math.degrees(se3.rotation_error(q, start[role][1]).norm().item()))
     return worst
@@ -62,11 +59,11 @@ def test_grasps_hold_while_the_bases_move(env_factory, env_id, seed):
     env = env_factory(env_id, space="sym")
     worst = held_drift(env, seed)
     u = env.unwrapped
-    moved = (u.dominant.base_link.pose.p - u._base_target["dominant"][0]).norm()
     print({role: f"{d * 100:.2f} cm, {a:.2f} deg" for role, (d, a) in worst.items()})
     for role, (distance, angle) in worst.items():
         assert distance < 0.01 and angle < 5.0, (role, distance, angle)
-    assert moved < 0.02  # the base really followed its (moving) target
+    for role in u.grasps:  # each holding base really followed its moving target
+        assert (getattr(u, role).base_link.pose.p - u._base_target[role][0]).norm() < 0.02, role
 
 
 @pytest.mark.parametrize("env_id", SHADOW_TASKS)

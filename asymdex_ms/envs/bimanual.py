@@ -58,6 +58,7 @@ class BimanualEnv(BaseEnv):
     grasp_seeds: dict  # role -> GraspSeed for the roles that hold their object at reset (see grasps.py)
     # Appendix C's reward: a1 R_hand_distance + a2 R_progress - a3 |a|^2 + a4 success
     reward_weights: tuple = (1.0, 2.0, 0.005, 10.0)
+    progress_bound = 0.0  # the largest R_progress (0 where it is a negative distance)
 
     def __init__(self, *args, space: str = "asymdex", alpha: float = 0.5, robot_uids=None, **kwargs):
         _check_kwargs(type(self), kwargs)
@@ -315,7 +316,8 @@ class BimanualEnv(BaseEnv):
         )
 
     def compute_normalized_dense_reward(self, obs, action, info):
-        return self.compute_dense_reward(obs, action, info) / (self.reward_weights[0] + self.reward_weights[3])
+        a1, a2, _, a4 = self.reward_weights
+        return self.compute_dense_reward(obs, action, info) / (a1 + a2 * self.progress_bound + a4)
 
     # ------------------------------------------------------------------ helpers for tasks
     def held_object_fell(self) -> torch.Tensor:
@@ -323,10 +325,12 @@ class BimanualEnv(BaseEnv):
             self.facilitating_object.pose.p[:, 2] < self.fall_height
         )
 
-    def pinch_distance(self, point: torch.Tensor) -> torch.Tensor:
-        """|index tip - point| + |thumb tip - point| of the dominant hand (the paper's reaching term)."""
+    def pinch_reward(self, point: torch.Tensor) -> torch.Tensor:
+        """(1 - (|index tip - point| + |thumb tip - point|))^3 for the dominant hand: Appendix C's
+        R_hand_distance for the tasks where the dominant hand reaches for a part."""
         tips = self.dominant.tip_links
-        return torch.linalg.norm(tips["fftip"].pose.p - point, dim=-1) + torch.linalg.norm(tips["thtip"].pose.p - point, dim=-1)
+        distance = torch.linalg.norm(tips["fftip"].pose.p - point, dim=-1) + torch.linalg.norm(tips["thtip"].pose.p - point, dim=-1)
+        return (1 - distance) ** 3
 
     def action_penalty(self, action: torch.Tensor) -> torch.Tensor:
         return (action**2).sum(dim=-1)

@@ -56,6 +56,7 @@ class BottleCapEnv(BimanualEnv):
     # R_hand_distance = (1 - (|index tip - cap| + |thumb tip - cap|))^3, R_progress = |cap - bottle top|;
     # a2 is larger than in the cup tasks as the progress term only spans 0 to 0.05 m before success
     reward_weights = (1.0, 10.0, 0.005, 10.0)
+    progress_bound = cap_travel
     camera_look_at = ([0.05, -0.05, 0.85], [0.52, 0.2, 0.52])
     hand_starts = dict(
         dominant=HandStart(low=(0.58, -0.21, 0.58), high=(0.62, -0.19, 0.62), q=DOMINANT_NOMINAL_Q, roll=1.0),
@@ -113,7 +114,7 @@ class BottleCapEnv(BimanualEnv):
         return dict(success=off_seat >= self.success_distance, fail=self.held_object_fell(), cap_off_seat=off_seat)
 
     def hand_distance_reward(self, info):
-        return (1 - self.pinch_distance(self.cap.pose.p)) ** 3
+        return self.pinch_reward(self.cap.pose.p)
 
     def progress_reward(self, info):
         return info["cap_off_seat"]

@@ -28,7 +28,7 @@ class StackEnv(BimanualEnv):
     - both cups start in their hands' grasps (held by contact and friction only)
 
     **Success Conditions:**
-    - the cup centres are within 0.02 m (the small cup nested within 4 mm of the other's bottom).
+    - the cup centres are within 0.02 m (the small cup nested within 5 mm of the other's bottom).
 
     **Failure:** either cup falls to the ground (episodes also end at the time limit: 150 control
     steps = 2.5 s at 60 Hz).

@@ -4,13 +4,13 @@ import sapien
 
 from mani_skill.utils.registration import register_env
 
-from asymdex_ms.envs.bimanual import BimanualEnv, HandStart, hand_orientation
+from asymdex_ms.envs.bimanual import BimanualEnv, HandStart, hand_orientation, world_point
 from asymdex_ms.envs.building import seat_with_detent
 from asymdex_ms.envs.tasks.bottle_cap import ALONG_Z, BottleCapEnv
+from asymdex_ms.envs.tasks.stack import DOMINANT_NOMINAL_Q
 
-# Both forearms horizontal along +x, side by side (the bases are 0.1-0.5 m apart in y).
-# Dominant (right) hand: palm down, its index side toward the other hand.
-DOMINANT_NOMINAL_Q = hand_orientation(fingers=[1, 0, 0], palm=[0, 0, -1])
+# Both forearms horizontal along +x, side by side (the bases are 0.1-0.5 m apart in y). The dominant
+# (right) hand is palm down as in Stack-v1, its index side toward the other hand.
 # Facilitating (left) hand: palm up, the switch across it, its rocker end toward the dominant hand.
 FACILITATING_NOMINAL_Q = hand_orientation(fingers=[1, 0, 0], palm=[0, 0, 1])
 
@@ -52,6 +52,7 @@ class SwitchEnv(BimanualEnv):
     button_range = 0.5585
     success_angle = 0.3585
     button_hold_torque = 0.01
+    progress_bound = 2 * button_range
     object_density = 150.0  # a light plastic housing (58 g)
     camera_look_at = ([0.95, -0.55, 1.05], [0.45, 0.0, 0.66])
     hand_starts = dict(
@@ -97,7 +98,8 @@ class SwitchEnv(BimanualEnv):
         return dict(success=angle >= self.success_angle, fail=self.held_object_fell(), button_angle=angle)
 
     def hand_distance_reward(self, info):
-        return (1 - self.pinch_distance(self.button.pose.p)) ** 3
+        # "the button's position": the end of the rocker that must be pressed (its origin is the pivot)
+        return self.pinch_reward(world_point(self.button, [self.rocker_half_size[0], 0.0, 0.0]))
 
     def progress_reward(self, info):
         return 2 * info["button_angle"]
