@@ -31,10 +31,12 @@ def test_stack_cups_nest(env_factory):
         assert bool(info["success"]) == nested, (offset, info["cup_distance"])
         # Appendix C's reward, from the same simulated state (zero action: no action penalty)
         mouth = u.cup_f.pose.p + torch.tensor([0, 0, 0.045])  # the upright cup's rim centre
-        expected = torch.exp(-(u.dominant.palm_link.pose.p - mouth).norm(dim=-1)) - 2 * info["cup_distance"] + 10 * nested
-        reward = u.compute_dense_reward(None, torch.zeros(env.action_space.shape), info)
+        expected = torch.exp(-(u.dominant.palm_link.pose.p - mouth).norm(dim=-1)) - 2 * info["cup_distance"]
+        expected += 10 * nested
+        zero = torch.zeros(env.action_space.shape)
+        reward = u.compute_dense_reward(None, zero, info)
         assert torch.allclose(reward, expected, atol=1e-3)
-        assert torch.allclose(u.compute_normalized_dense_reward(None, torch.zeros(env.action_space.shape), info), reward / 11)
+        assert torch.allclose(u.compute_normalized_dense_reward(None, zero, info), reward / 11)
 
 
 def _hold_still_then_push(env, push) -> dict:

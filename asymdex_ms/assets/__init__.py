@@ -1,6 +1,9 @@
 """Asset pipeline: third-party files from pinned PyPI wheels and the assets generated from them, in one cache."""
 
+import json
 import os
+import shutil
+import tempfile
 from pathlib import Path
 
 
@@ -9,3 +12,23 @@ def cache_dir() -> Path:
     path = Path(os.environ.get("ASYMDEX_MS_CACHE") or Path.home() / ".cache" / "asymdex_ms")
     path.mkdir(parents=True, exist_ok=True)
     return path
+
+
+def build_once(name: str, manifest: dict, build, force: bool = False) -> Path:
+    """`cache_dir()/name`, built by `build(folder)` unless it already holds a build with this manifest.
+
+    The build runs in a temporary folder that is renamed into place with the manifest written last, so an
+    interrupted build leaves nothing that looks complete and is simply redone.
+    """
+    out = cache_dir() / name
+    manifest_path = out / "manifest.json"
+    if not force and manifest_path.is_file() and json.loads(manifest_path.read_text()) == manifest:
+        return out
+    with tempfile.TemporaryDirectory(dir=cache_dir()) as tmp:
+        staging = Path(tmp) / name
+        staging.mkdir()
+        build(staging)
+        (staging / manifest_path.name).write_text(json.dumps(manifest, indent=2))
+        shutil.rmtree(out, ignore_errors=True)
+        staging.rename(out)
+    return out

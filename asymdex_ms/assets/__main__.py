@@ -3,6 +3,7 @@
 import argparse
 
 from asymdex_ms.assets import cache_dir, objects
+from asymdex_ms.assets.kinova_gen3 import ensure_kinova_gen3
 from asymdex_ms.assets.shadow_hand import ensure_shadow_hand
 
 
@@ -13,6 +14,7 @@ def main() -> None:
     print(f"asset cache: {cache_dir()}")
     for side, path in ensure_shadow_hand(force=args.force).items():
         print(f"shadow hand ({side}): {path}")
+    print(f"kinova gen3 arm: {ensure_kinova_gen3(force=args.force)}")
     for name, paths in objects.build_all().items():
         print(f"{name}: {paths['collision'].parent}")
 

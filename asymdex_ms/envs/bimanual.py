@@ -329,7 +329,7 @@ class BimanualEnv(BaseEnv):
         """(1 - (|index tip - point| + |thumb tip - point|))^3 for the dominant hand: Appendix C's
         R_hand_distance for the tasks where the dominant hand reaches for a part."""
         tips = self.dominant.tip_links
-        distance = torch.linalg.norm(tips["fftip"].pose.p - point, dim=-1) + torch.linalg.norm(tips["thtip"].pose.p - point, dim=-1)
+        distance = sum(torch.linalg.norm(tips[tip].pose.p - point, dim=-1) for tip in ("fftip", "thtip"))
         return (1 - distance) ** 3
 
     def action_penalty(self, action: torch.Tensor) -> torch.Tensor:
@@ -355,7 +355,8 @@ def place_at_rest(obj, pose: Pose):
 def world_point(obj, local) -> torch.Tensor:
     """(N, 3) world position of a point given in an object's frame (e.g. a cup's mouth)."""
     pose = obj.pose
-    return pose.p + se3.quaternion_apply(pose.q, torch.as_tensor(local, dtype=torch.float32, device=pose.p.device).expand(len(pose.p), -1))
+    local = torch.as_tensor(local, dtype=torch.float32, device=pose.p.device).expand(len(pose.p), -1)
+    return pose.p + se3.quaternion_apply(pose.q, local)
 
 
 def hand_orientation(fingers, palm) -> torch.Tensor:

@@ -91,8 +91,9 @@ class BottleCapEnv(BimanualEnv):
         cap = builder.create_link_builder(body)
         cap.set_name("cap")
         cap.set_joint_name("cap_joint")
-        cap.add_cylinder_collision(sapien.Pose(q=ALONG_Z), self.cap_radius, self.cap_half_length, density=self.object_density)
-        cap.add_cylinder_visual(sapien.Pose(q=ALONG_Z), self.cap_radius, self.cap_half_length, material=red)
+        pose = sapien.Pose(q=ALONG_Z)
+        cap.add_cylinder_collision(pose, self.cap_radius, self.cap_half_length, density=self.object_density)
+        cap.add_cylinder_visual(pose, self.cap_radius, self.cap_half_length, material=red)
         # the joint's axis is its frame's x: turned onto the bottle axis, the cap frame stays the bottle's
         cap.set_joint_properties(
             "prismatic",

@@ -19,7 +19,8 @@ class StackEnv(BimanualEnv):
     """
     **Task Description:**
     Each floating Shadow hand holds a cup in the air, with no table: the dominant (right) hand a
-    small measuring cup by its handle, the facilitating (left) hand an open cup standing on its palm. They must align the cups so that the small one slides into the other, down to its bottom.
+    small measuring cup by its handle, the facilitating (left) hand an open cup standing on its palm.
+    They must align the cups so that the small one slides into the other, down to its bottom.
 
     **Randomizations:**
     - dominant hand base position x ~ U(0.3, 0.7), y ~ U(-0.2, 0.0), z ~ U(0.7, 1.1)
@@ -71,10 +72,10 @@ class StackEnv(BimanualEnv):
         super()._load_scene(options)
         paths = self.cup_paths()
         self.cup_f = mesh_actor(
-            self.scene, paths["facilitating"], "cup_f", [0.2, 0.45, 0.85, 1], self.object_density, sapien.Pose(p=[0.55, 0.45, 0.8])
+            self.scene, paths["facilitating"], "cup_f", [0.2, 0.45, 0.85, 1], self.object_density, sapien.Pose([0.55, 0.45, 0.8])
         )
         self.cup_d = mesh_actor(
-            self.scene, paths["dominant"], "cup_d", [0.9, 0.35, 0.1, 1], self.object_density, sapien.Pose(p=[0.8, 0.0, 0.9])
+            self.scene, paths["dominant"], "cup_d", [0.9, 0.35, 0.1, 1], self.object_density, sapien.Pose([0.8, 0.0, 0.9])
         )
         self.dominant_object, self.facilitating_object = self.cup_d, self.cup_f
 

@@ -69,13 +69,15 @@ class SwitchEnv(BimanualEnv):
         body.set_name("switch")
         pose = sapien.Pose(q=ALONG_Z)
         body.add_cylinder_collision(pose, self.housing_radius, self.housing_half_length, density=self.object_density)
-        body.add_cylinder_visual(pose, self.housing_radius, self.housing_half_length, material=sapien.render.RenderMaterial(base_color=[0.85, 0.85, 0.8, 1]))
+        grey = sapien.render.RenderMaterial(base_color=[0.85, 0.85, 0.8, 1])
+        body.add_cylinder_visual(pose, self.housing_radius, self.housing_half_length, material=grey)
         rocker = builder.create_link_builder(body)
         rocker.set_name("button")
         rocker.set_joint_name("button_joint")
         half = self.rocker_half_size
         rocker.add_box_collision(sapien.Pose([0, 0, half[2]]), half, density=self.object_density)
-        rocker.add_box_visual(sapien.Pose([0, 0, half[2]]), half, material=sapien.render.RenderMaterial(base_color=[0.1, 0.6, 0.9, 1]))
+        blue = sapien.render.RenderMaterial(base_color=[0.1, 0.6, 0.9, 1])
+        rocker.add_box_visual(sapien.Pose([0, 0, half[2]]), half, material=blue)
         # The joint's axis is its frame's x, turned onto the housing's y; at 0 the rocker is tilted
         # by half its range so that its +x end stands out, and pressing that end in turns it positive.
         pivot = [0.0, 0.0, self.housing_half_length + self.pivot_height]
