@@ -14,15 +14,17 @@ def cache_dir() -> Path:
     return path
 
 
-def build_once(name: str, manifest: dict, build, force: bool = False) -> Path:
-    """`cache_dir()/name`, built by `build(folder)` unless it already holds a build with this manifest.
+def build_once(name: str, manifest: dict, build, force: bool = False, outputs: list = ()) -> Path:
+    """`cache_dir()/name`, built by `build(folder)` unless it already holds a build with this manifest and
+    the files named in `outputs`.
 
     The build runs in a temporary folder that is renamed into place with the manifest written last, so an
     interrupted build leaves nothing that looks complete and is simply redone.
     """
     out = cache_dir() / name
     manifest_path = out / "manifest.json"
-    if not force and manifest_path.is_file() and json.loads(manifest_path.read_text()) == manifest:
+    complete = manifest_path.is_file() and all((out / f).is_file() for f in outputs)
+    if not force and complete and json.loads(manifest_path.read_text()) == manifest:
         return out
     with tempfile.TemporaryDirectory(dir=cache_dir()) as tmp:
         staging = Path(tmp) / name

@@ -69,8 +69,9 @@ def ensure_shadow_hand(force: bool = False) -> dict[str, Path]:
                      "and fingertip links, mirrored the model and its meshes for the left hand.")
 
     manifest = {"generator": GENERATOR, "source": source, "sha256": GYMNASIUM_ROBOTICS.sha256}
-    out = build_once("shadow_hand", manifest, build, force)
-    return {side: out / f"shadow_hand_{side}.urdf" for side in ("right", "left")}
+    names = {side: f"shadow_hand_{side}.urdf" for side in ("right", "left")}
+    out = build_once("shadow_hand", manifest, build, force, outputs=list(names.values()))
+    return {side: out / name for side, name in names.items()}
 
 
 # ------------------------------------------------------------------------------------------------------------- #
