@@ -325,6 +325,10 @@ class BimanualEnv(BaseEnv):
             self.facilitating_object.pose.p[:, 2] < self.fall_height
         )
 
+    def palm_reward(self, point: torch.Tensor) -> torch.Tensor:
+        """exp(-|palm - point|) for the dominant hand: Appendix C's R_hand_distance for the cup tasks."""
+        return torch.exp(-torch.linalg.norm(self.dominant.palm_link.pose.p - point, dim=-1))
+
     def pinch_reward(self, point: torch.Tensor) -> torch.Tensor:
         """(1 - (|index tip - point| + |thumb tip - point|))^3 for the dominant hand: Appendix C's
         R_hand_distance for the tasks where the dominant hand reaches for a part."""

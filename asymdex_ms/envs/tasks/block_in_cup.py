@@ -90,8 +90,7 @@ class BlockInCupEnv(BimanualEnv):
         return dict(success=distance < self.success_distance, fail=self.held_object_fell(), block_cup_distance=distance)
 
     def hand_distance_reward(self, info):
-        mouth = world_point(self.cup, [0, 0, self.cup_dims["height"] / 2])
-        return torch.exp(-torch.linalg.norm(self.dominant.palm_link.pose.p - mouth, dim=-1))
+        return self.palm_reward(world_point(self.cup, [0, 0, self.cup_dims["height"] / 2]))
 
     def progress_reward(self, info):
         return -info["block_cup_distance"]

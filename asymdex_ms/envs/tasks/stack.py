@@ -84,8 +84,7 @@ class StackEnv(BimanualEnv):
         return dict(success=distance < self.success_distance, fail=self.held_object_fell(), cup_distance=distance)
 
     def hand_distance_reward(self, info):
-        mouth = world_point(self.cup_f, [0, 0, self.cup_dims["facilitating"]["height"] / 2])
-        return torch.exp(-torch.linalg.norm(self.dominant.palm_link.pose.p - mouth, dim=-1))
+        return self.palm_reward(world_point(self.cup_f, [0, 0, self.cup_dims["facilitating"]["height"] / 2]))
 
     def progress_reward(self, info):
         return -info["cup_distance"]
