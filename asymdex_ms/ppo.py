@@ -297,7 +297,8 @@ def train(args: Args) -> Path:
         atomic_save(
             dict(
                 agent=agent.state_dict(), optimizer=optimizer.state_dict(), lr=lr, update=update,
-                global_step=global_step, torch_rng=torch.get_rng_state(), numpy_rng=np.random.get_state(),
+                # the steps of the completed updates: an interrupt can come mid-rollout, after some steps
+                global_step=update * batch_size, torch_rng=torch.get_rng_state(), numpy_rng=np.random.get_state(),
                 cuda_rng=torch.cuda.get_rng_state_all() if torch.cuda.is_available() else None,
                 env_state=envs.get_state() if with_env_state else None,
                 episode_stats=(ep_return, ep_length, ep_success), config=asdict(args),
