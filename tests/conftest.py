@@ -3,8 +3,11 @@ import pytest
 
 import asymdex_ms  # noqa: F401  (registers the envs)
 
-# The floating Shadow-hand tasks; the suite-wide tests run on each of them.
+# The floating Shadow-hand tasks and the Kinova arm tasks; the suite-wide tests run on each of them.
 SHADOW_TASKS = ["BlockInCup-v1", "Stack-v1", "BottleCap-v1", "Switch-v1"]
+ARM_TASKS = ["BlockInCupArm-v1", "Pour-v1", "TwistLid-v1"]
+ALL_TASKS = SHADOW_TASKS + ARM_TASKS
+NO_RANDOMIZATION = dict(observation_noise=False, action_noise=False, randomize_friction=False)
 
 
 def make(env_id="BlockInCup-v1", **kwargs):

@@ -1,13 +1,19 @@
-"""The Shadow tasks behave like ManiSkill tasks: spaces, obs modes, determinism, state, errors."""
+"""The tasks behave like ManiSkill tasks: spaces, obs modes, determinism, state, errors."""
 import numpy as np
 import pytest
 import torch
 
-from conftest import SHADOW_TASKS, make
+from conftest import ALL_TASKS, ARM_TASKS, NO_RANDOMIZATION, SHADOW_TASKS, make
 
 from asymdex_ms.envs.spaces import SPACES
 
 PAPER_DIMS = {"sym": (176, 52), "asym": (108, 32), "rel": (163, 46), "asymdex": (88, 26)}
+# Appendix D (Allegro facilitating hand, as in the paper's simulation), and with the Ability hand (10 observed,
+# 6 acted joints): the same formulas.
+ARM_DIMS = {
+    "allegro": {"sym": (60, 44), "asym": (44, 28), "rel": (53, 38), "asymdex": (30, 22)},
+    "ability": {"sym": (54, 34), "asym": (44, 28), "rel": (47, 28), "asymdex": (30, 22)},
+}
 
 
 @pytest.mark.parametrize("env_id", SHADOW_TASKS)
@@ -17,6 +23,15 @@ def test_paper_dimensions(env_factory, env_id, space):
     obs, _ = env.reset(seed=0)
     assert (obs.shape[-1], env.action_space.shape[-1]) == PAPER_DIMS[space]
     assert env.unwrapped.single_action_space.shape == (PAPER_DIMS[space][1],)
+
+
+@pytest.mark.parametrize("env_id", ARM_TASKS)
+@pytest.mark.parametrize("hand", list(ARM_DIMS))
+def test_arm_task_dimensions(env_factory, env_id, hand):
+    for space, dims in ARM_DIMS[hand].items():
+        env = env_factory(env_id, space=space, facilitating_hand=hand)
+        obs, _ = env.reset(seed=0)
+        assert (obs.shape[-1], env.action_space.shape[-1]) == dims, space
 
 
 @pytest.mark.parametrize("space", list(PAPER_DIMS))
@@ -32,14 +47,18 @@ def test_state_dict_names_the_flat_state(env_factory, space):
 
 @pytest.mark.parametrize("env_id, dominant_object, facilitating_object", [
     ("BlockInCup-v1", "block", "cup"), ("Stack-v1", "cup_d", "cup_f"), ("BottleCap-v1", "cap", "bottle"),
-    ("Switch-v1", "button", "switch"),
+    ("Switch-v1", "button", "switch"), ("BlockInCupArm-v1", "block", "cup"), ("Pour-v1", "cup_d", "cup_f"),
+    ("TwistLid-v1", "lid", "jar"),
 ])  # fmt: skip
 def test_roles_are_exposed(env_factory, env_id, dominant_object, facilitating_object):
     u = env_factory(env_id).unwrapped
-    assert u.dominant.uid == "shadow_hand_right" and u.facilitating.uid == "shadow_hand_left"
+    if env_id in SHADOW_TASKS:
+        assert u.dominant.uid == "shadow_hand_right" and u.facilitating.uid == "shadow_hand_left"
+        assert u.dominant.base_link.name.endswith("forearm")
+    else:
+        assert u.dominant.uid == "kinova_gen3_allegro" and u.facilitating.uid == "kinova_gen3_ability"
     assert u.dominant_object is getattr(u, dominant_object)
     assert u.facilitating_object is getattr(u, facilitating_object)
-    assert u.dominant.base_link.name.endswith("forearm")
 
 
 def test_asymdex_observation_is_relative_to_P_f(env_factory):
@@ -71,7 +90,7 @@ def test_camera_observations(env_factory, obs_mode):
     assert obs["extra"]["dominant_qpos"].shape == (1, 24)
 
 
-@pytest.mark.parametrize("env_id", SHADOW_TASKS)
+@pytest.mark.parametrize("env_id", ALL_TASKS)
 def test_render_rgb_array(env_factory, env_id):
     env = env_factory(env_id, render_mode="rgb_array")
     env.reset(seed=0)
@@ -89,9 +108,10 @@ def _rollout(env, seed, steps=15):
     return torch.stack(out)
 
 
-@pytest.mark.parametrize("env_id", SHADOW_TASKS)
+@pytest.mark.parametrize("env_id", ALL_TASKS)
 def test_seeded_reset_is_deterministic(env_factory, env_id):
-    """Same seed: the same start state; and from a fresh env, the same trajectory, bit for bit.
+    """Same seed: the same start state; and from a fresh env, the same trajectory, bit for bit, with the
+    task's default domain randomization (noise is drawn from a generator seeded by reset).
     (Within one env, PhysX keeps contact caches across resets, so later steps may differ slightly.)"""
     env = env_factory(env_id, space="sym")
     a = _rollout(env, 7)
@@ -100,9 +120,10 @@ def test_seeded_reset_is_deterministic(env_factory, env_id):
     assert not torch.allclose(_rollout(env, 8)[0], a[0])
 
 
-@pytest.mark.parametrize("env_id", SHADOW_TASKS)
+@pytest.mark.parametrize("env_id", ALL_TASKS)
 def test_state_round_trip(env_factory, env_id):
-    env = env_factory(env_id, space="asymdex")
+    # without randomization: noise is drawn afresh on every step, not part of the state
+    env = env_factory(env_id, space="asymdex", **NO_RANDOMIZATION)
     _rollout(env, 5, steps=5)
     state = env.unwrapped.get_state_dict()
     obs_then = env.unwrapped.get_obs()
@@ -116,10 +137,13 @@ def test_state_round_trip(env_factory, env_id):
     first, *_ = env.step(a)
     env.unwrapped.set_state_dict(state)
     second, *_ = env.step(a)
-    assert torch.allclose(first, second, atol=1e-5)
+    # PhysX warm-starts contacts from its cache, which the state does not hold; Pour-v1's 27 resting beans
+    # make that visible (measured up to 2e-4 after unrelated steps in between)
+    tolerance = 1e-3 if env_id == "Pour-v1" else 1e-5
+    assert torch.allclose(first, second, atol=tolerance), (first - second).abs().max()
 
 
-@pytest.mark.parametrize("env_id", SHADOW_TASKS)
+@pytest.mark.parametrize("env_id", ALL_TASKS)
 def test_first_steps_are_calm(env_factory, env_id):
     """Nothing starts intersecting: with zero actions the objects move < 2 cm in the first 10 steps
     (an intersection at reset throws them at > 1 m/s). Grasps are made with the hand at its nominal
@@ -161,6 +185,9 @@ def test_wrong_action_size_raises(env_factory):
         (dict(alpha=-0.1), "alpha must be in \\[0, 1\\]"),
         (dict(colour="red"), "unknown kwargs \\['colour'\\]; valid kwargs are .*'alpha'.*'space'"),
         (dict(control_mode="pd_joint_delta_pos"), "valid: 'pd_joint_pos'"),
+        (dict(env_id="TwistLid-v1", facilitating_hand="shadow"), "valid: \\['ability', 'allegro'\\]"),
+        (dict(env_id="Pour-v1", robot_uids="panda"), "the arm tasks choose their robots"),
+        (dict(env_id="BlockInCupArm-v1", facilitating="allegro"), "unknown kwargs \\['facilitating'\\].*'facilitating_hand'"),
     ],
 )
 def test_bad_kwargs_raise(kwargs, message):

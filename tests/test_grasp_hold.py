@@ -1,21 +1,28 @@
 """Both start grasps hold by contact and friction alone while the hand bases move.
 
-Each base follows a random smooth trajectory for 3 s (sums of sinusoids: up to ~0.08 m and
-~0.4 rad excursions, ~0.5 m/s) with zero finger actions; the held object's pose in its hand's
-base frame may drift by at most 1 cm and 5 degrees.
+Each holding base follows a random smooth trajectory for 3 s (sums of sinusoids: up to ~0.08 m and
+~0.4 rad excursions (0.15 rad for the arms), ~0.5 m/s) with zero finger actions; the held object's pose in its hand's
+base frame may drift by at most 1 cm and 5 degrees. A hand that holds nothing keeps still (a floating
+one is first lifted out of the way). Arm tasks run with their default domain randomization.
 """
 import math
 
 import pytest
 import torch
-from conftest import SHADOW_TASKS
+from conftest import ALL_TASKS
 
+from asymdex_ms.agents.shadow_hand import ShadowHand
 from asymdex_ms.envs import se3
 from asymdex_ms.envs.bimanual import ROLES
 from asymdex_ms.envs.spaces import SPACES
 from asymdex_ms.envs.relative_control import relative_pose
 
 SECONDS, POSITION_AMPLITUDE, ROTATION_AMPLITUDE = 3.0, 0.08, 0.4
+# The arms turn a hand at most ~1.2 rad/s (Kinova's joint velocity limits): their rotations are kept within it.
+ARM_ROTATION_AMPLITUDE = 0.15
+# TwistLid-v1's 0.3 kg jar stands on the Ability palm with the fingers curled up its side (a support grasp,
+# not a wrap), and Pour-v1's cup hangs from its handle in a hook grasp: both tilt by a few degrees.
+BOUNDS = {"TwistLid-v1": (0.01, 10.0), "Pour-v1": (0.01, 10.0)}
 
 
 def _in_hand(u, role):
@@ -31,20 +38,25 @@ def held_drift(env, seed):
     freqs = 0.3 + 0.7 * torch.rand(2, 2, 6, generator=g)  # role, two sinusoids, 6 axes (Hz)
     phases = 2 * math.pi * torch.rand(2, 2, 6, generator=g)
 
+    rotation_amplitude = ROTATION_AMPLITUDE if isinstance(u.dominant, ShadowHand) else ARM_ROTATION_AMPLITUDE
     held = [role for role in ROLES if role in u.grasps]  # roles that start holding their object
-    for role in set(ROLES) - set(held):  # a hand that holds nothing is lifted out of the way
-        u._base_target[role][0][:, 2] += 0.5
+    for role in set(ROLES) - set(held):  # a floating hand that holds nothing is lifted out of the way
+        agent = getattr(u, role)
+        if isinstance(agent, ShadowHand):
+            p, q = u._base_target[role]
+            root, p, q = agent.root_qpos_for_start((p + torch.tensor([0.0, 0.0, 0.5]), q))
+            u._base_joint_target[role], u._base_target[role] = root, (p, q)
     u.start_in_grasps(u.grasps)
     start = {role: _in_hand(u, role) for role in held}
     worst = {role: [0.0, 0.0] for role in held}
     dt = 1.0 / u.control_freq
     for i in range(int(SECONDS * u.control_freq)):
         parts = {name: torch.zeros(1, size) for name, size in sizes.items()}
-        for k, role in enumerate(ROLES):
-            w = 2 * math.pi * freqs[k]
-            velocity = (w * torch.cos(w * i * dt + phases[k])).sum(0) / 2  # of a unit-amplitude motion
+        for k, role in enumerate(held):  # only the holding hands move
+            w = 2 * math.pi * freqs[ROLES.index(role)]
+            velocity = (w * torch.cos(w * i * dt + phases[ROLES.index(role)])).sum(0) / 2  # of a unit-amplitude motion
             parts[f"{role}_base"][0, :3] = velocity[:3] * POSITION_AMPLITUDE * dt / u.base_position_scale
-            parts[f"{role}_base"][0, 3:] = velocity[3:] * ROTATION_AMPLITUDE * dt / u.base_rotation_scale
+            parts[f"{role}_base"][0, 3:] = velocity[3:] * rotation_amplitude * dt / u.base_rotation_scale
         env.step(torch.cat(list(parts.values()), dim=-1))
         for role in held:
             p, q = _in_hand(u, role)
@@ -53,20 +65,21 @@ def held_drift(env, seed):
     return worst
 
 
-@pytest.mark.parametrize("env_id", SHADOW_TASKS)
+@pytest.mark.parametrize("env_id", ALL_TASKS)
 @pytest.mark.parametrize("seed", [0, 1])
 def test_grasps_hold_while_the_bases_move(env_factory, env_id, seed):
     env = env_factory(env_id, space="sym")
     worst = held_drift(env, seed)
     u = env.unwrapped
     print({role: f"{d * 100:.2f} cm, {a:.2f} deg" for role, (d, a) in worst.items()})
+    max_distance, max_angle = BOUNDS.get(env_id, (0.01, 5.0))
     for role, (distance, angle) in worst.items():
-        assert distance < 0.01 and angle < 5.0, (role, distance, angle)
+        assert distance < max_distance and angle < max_angle, (role, distance, angle)
     for role in u.grasps:  # each holding base really followed its moving target
         assert (getattr(u, role).base_link.pose.p - u._base_target[role][0]).norm() < 0.02, role
 
 
-@pytest.mark.parametrize("env_id", SHADOW_TASKS)
+@pytest.mark.parametrize("env_id", ALL_TASKS)
 def test_grasps_hold_at_rest_in_every_space(env_factory, env_id):
     """With zero actions the start grasps hold in all four spaces (the spaces act on different
     targets, so a grasp's targets must not depend on which are acted)."""

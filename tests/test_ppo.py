@@ -12,7 +12,7 @@ import pytest
 import torch
 
 from asymdex_ms import ppo
-from conftest import SHADOW_TASKS
+from conftest import ALL_TASKS
 
 TOY = "toy_env:PointReach-v0"
 
@@ -128,7 +128,7 @@ def test_short_run_on_block_in_cup(tmp_path, space):
         assert (run / "videos" / "eval.mp4").stat().st_size > 1000
 
 
-@pytest.mark.parametrize("env_id", [t for t in SHADOW_TASKS if t != "BlockInCup-v1"])
+@pytest.mark.parametrize("env_id", [t for t in ALL_TASKS if t != "BlockInCup-v1"])
 def test_short_run_on_each_other_task(tmp_path, env_id):
     run = ppo.train(
         ppo.Args(env_id=env_id, runs_dir=str(tmp_path), num_envs=2, num_steps=16, total_timesteps=64, sim_backend="cpu")

@@ -14,7 +14,8 @@ import trimesh
 from transforms3d.quaternions import axangle2quat, qmult, quat2mat
 
 import asymdex_ms.agents  # noqa: F401  (registers the agents)
-from asymdex_ms.agents.shadow_hand import COLLISION_BITS, COUPLING_RATIO, ShadowHand
+from asymdex_ms.agents.hand_agent import COLLISION_BITS
+from asymdex_ms.agents.shadow_hand import COUPLING_RATIO, ShadowHand
 from asymdex_ms.assets import wheels
 from asymdex_ms.assets.shadow_hand import GYMNASIUM_ROBOTICS, MJCF_DIR, STL_DIR, ensure_shadow_hand
 from mani_skill.envs.sapien_env import BaseEnv
@@ -26,6 +27,7 @@ M = np.diag([-1.0, 1.0, 1.0, 1.0])
 ROOT_MIRROR = np.array([-1, 1, 1, -1, 1, -1, -1.0])  # mirrored base pose: x -> -x, rotations about z and y flip
 FINGERS = slice(7, 23)  # action layout: root 7, fingers 16, coupled 4
 COUPLED = slice(23, 27)
+J0_TO_J1 = {j0: j1 for j0, (j1, _, _) in ShadowHand.coupled.items()}
 OBJECT_MASS = 0.2
 pytestmark = pytest.mark.filterwarnings("ignore:__array_wrap__:DeprecationWarning")  # inside ManiSkill
 
@@ -166,7 +168,7 @@ def test_joint_layout():
 
 def test_coupling_ratio_matches_mjcf_tendons():
     shared = ET.parse(wheels.fetch_wheel(GYMNASIUM_ROBOTICS) / MJCF_DIR / "shared.xml").getroot()
-    for j0, j1 in ShadowHand.coupled.items():
+    for j0, j1 in J0_TO_J1.items():
         (tendon,) = [t for t in shared.iter("fixed") if t.get("name") == f"robot0:T_{j1}c"]
         coef = {j.get("joint").removeprefix("robot0:"): float(j.get("coef")) for j in tendon}
         assert COUPLING_RATIO == pytest.approx(-coef[j1] / coef[j0])  # coef0 * J0 + coef1 * J1 = 0
@@ -244,7 +246,7 @@ def test_coupled_joints_follow_j1_in_free_air(env):
     action[COUPLED] = [0.3, 0.6, 0.9, 1.5]  # FFJ1, MFJ1, RFJ1, LFJ1; LFJ0 would be 1.71 > its limit 1.571
     step(env, right=action, n=30)
     q = dict(zip(ShadowHand.hand_joint_names, right.robot.get_qpos()[0, right.hand_qpos_index].tolist()))
-    for (j0, j1), j1_target in zip(ShadowHand.coupled.items(), action[COUPLED]):
+    for (j0, j1), j1_target in zip(J0_TO_J1.items(), action[COUPLED]):
         assert q[j1] == pytest.approx(j1_target, abs=0.01)
         assert q[j0] == pytest.approx(min(COUPLING_RATIO * j1_target, 1.571), abs=0.01)
     assert right.robot.joints_map["LFJ0"].drive_target[0].item() == pytest.approx(1.571)
@@ -272,8 +274,8 @@ def test_grasp_holds_object_and_coupling_under_load():
     action[COUPLED] = 1.4  # J1 targets; the box blocks the middle phalanges
     step(env, right=action, n=40)
     q = dict(zip(ShadowHand.hand_joint_names, right.robot.get_qpos()[0, right.hand_qpos_index].tolist()))
-    assert any(q[j1] < 1.3 for j1 in ShadowHand.coupled.values())  # the box blocks some J1 ...
-    for j0 in ShadowHand.coupled:  # ... and every J0 still tracks its clamped target 1.571 under load
+    assert any(q[j1] < 1.3 for j1 in J0_TO_J1.values())  # the box blocks some J1 ...
+    for j0 in J0_TO_J1:  # ... and every J0 still tracks its clamped target 1.571 under load
         assert right.robot.joints_map[j0].drive_target[0].item() == pytest.approx(1.571)
         assert q[j0] == pytest.approx(1.571, abs=0.1)
     offset = box.pose.p - right.base_link.pose.p

@@ -3,6 +3,7 @@
 import argparse
 
 from asymdex_ms.assets import cache_dir, objects
+from asymdex_ms.assets.arm_hand import HANDS, ensure_arm_hand
 from asymdex_ms.assets.kinova_gen3 import ensure_kinova_gen3
 from asymdex_ms.assets.shadow_hand import ensure_shadow_hand
 
@@ -15,6 +16,8 @@ def main() -> None:
     for side, path in ensure_shadow_hand(force=args.force).items():
         print(f"shadow hand ({side}): {path}")
     print(f"kinova gen3 arm: {ensure_kinova_gen3(force=args.force)}")
+    for hand in HANDS:
+        print(f"kinova gen3 arm with {hand} hand: {ensure_arm_hand(hand, force=args.force)}")
     for name, paths in objects.build_all().items():
         print(f"{name}: {paths['collision'].parent}")
 

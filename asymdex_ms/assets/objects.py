@@ -62,9 +62,13 @@ def cup(outer_radius: float, inner_radius: float, height: float, bottom: float, 
 def build_all() -> dict:
     """Build (or find in the cache) every procedural object the tasks use: {name: paths}."""
     from asymdex_ms.envs.tasks.block_in_cup import BlockInCupEnv
+    from asymdex_ms.envs.tasks.block_in_cup_arm import BlockInCupArmEnv
+    from asymdex_ms.envs.tasks.pour import PourEnv
     from asymdex_ms.envs.tasks.stack import StackEnv
 
     return {
         "BlockInCup-v1 cup": BlockInCupEnv.cup_paths(),
         **{f"Stack-v1 {role} cup": paths for role, paths in StackEnv.cup_paths().items()},
+        "BlockInCupArm-v1 cup": BlockInCupArmEnv.cup_paths(),
+        **{f"Pour-v1 {role} cup": paths for role, paths in PourEnv.cup_paths().items()},
     }

@@ -13,6 +13,10 @@ bases start (``hand_starts``), the grasps that hold the objects at reset (``gras
   without a grasp seed starts with an open hand (e.g. the dominant hand that must reach a cap).
 - an object may be an actor or a link of an articulated object (a bottle and its cap); an
   articulated object held by a hand is placed by its root link, with its joints at 0.
+- a hand rides a floating base (Shadow tasks) or an arm (Kinova tasks); its agent turns base pose
+  targets into root joint targets and reports targets it cannot reach (``info["unreachable_base_targets"]``).
+- domain randomization (``randomization.py``): kwargs ``observation_noise``, ``action_noise`` and
+  ``randomize_friction``; each task sets its defaults in ``randomization_defaults``.
 """
 import inspect
 from dataclasses import dataclass
@@ -31,6 +35,7 @@ from mani_skill.utils.structs.pose import Pose
 from mani_skill.utils.structs.types import GPUMemoryConfig, SimConfig
 
 from asymdex_ms.envs import se3, spaces
+from asymdex_ms.envs.randomization import ACTION_NOISE, FrictionRandomization, noisy_observation
 from asymdex_ms.envs.grasps import load_grasps
 from asymdex_ms.envs.relative_control import relative_pose, split_relative_command
 
@@ -54,14 +59,33 @@ class BimanualEnv(BaseEnv):
     fall_height = 0.1
     # Where the cameras (observation and render) stand and look: (eye, target) in the world.
     camera_look_at = ([1.25, 0.35, 1.05], [0.5, 0.15, 0.68])
-    hand_starts: dict  # role -> HandStart: where each hand base starts an episode
+    # Where the two robots' roots stand (arms); floating hands have their roots at the world origin, so
+    # their base joints read directly as world coordinates.
+    robot_poses = (sapien.Pose(), sapien.Pose())
+    hand_starts: dict  # role -> HandStart (floating hand) or ArmStart (arm): where each hand starts an episode
     grasp_seeds: dict  # role -> GraspSeed for the roles that hold their object at reset (see grasps.py)
     # Appendix C's reward: a1 R_hand_distance + a2 R_progress - a3 |a|^2 + a4 success
     reward_weights: tuple = (1.0, 2.0, 0.005, 10.0)
     progress_bound = 0.0  # the largest R_progress (0 where it is a negative distance)
+    randomization_defaults = dict(observation_noise=False, action_noise=False, randomize_friction=False)
+    episode_buffers: tuple = ()  # names of (N, ...) tensors a task keeps per episode; saved with the state
 
-    def __init__(self, *args, space: str = "asymdex", alpha: float = 0.5, robot_uids=None, **kwargs):
+    def __init__(
+        self,
+        *args,
+        space: str = "asymdex",
+        alpha: float = 0.5,
+        observation_noise: bool = None,
+        action_noise: bool = None,
+        randomize_friction: bool = None,
+        robot_uids=None,
+        **kwargs,
+    ):
         _check_kwargs(type(self), kwargs)
+        chosen = dict(observation_noise=observation_noise, action_noise=action_noise, randomize_friction=randomize_friction)
+        for name, value in chosen.items():
+            setattr(self, name, bool(self.randomization_defaults[name] if value is None else value))
+        self._noise_seed, self._noise_generator = None, None
         if kwargs.get("control_mode") not in (None, "pd_joint_pos"):
             raise ValueError(
                 f"control_mode {kwargs['control_mode']!r} is not supported; valid: 'pd_joint_pos' (the agents' "
@@ -108,10 +132,14 @@ class BimanualEnv(BaseEnv):
     def _role(self, role: str):
         return self.dominant if role == "dominant" else self.facilitating
 
+    @property
+    def grasp_name(self) -> str:
+        """The name of this task's stored grasps (``tasks/grasps/<grasp_name>.json``)."""
+        return type(self).__module__.rsplit(".", 1)[-1]
+
     # ------------------------------------------------------------------ loading
     def _load_agent(self, options: dict):
-        # Both roots at the world origin: the base joints then read directly as world coordinates.
-        super()._load_agent(options, [sapien.Pose(), sapien.Pose()])
+        super()._load_agent(options, list(self.robot_poses))
         self._observed = [
             name for name in self.space.observation if self.obs_joint_velocities or not name.endswith("_qvel")
         ]
@@ -122,19 +150,22 @@ class BimanualEnv(BaseEnv):
     def _load_scene(self, options: dict):
         """Subclasses call this first, then build their objects."""
         self.ground = build_ground(self.scene)
-        hand_joints = {role: self._role(role).hand_joint_names for role in ROLES}
-        self.grasps = load_grasps(type(self).__module__, self.grasp_seeds, hand_joints)
         self._allocate_targets()
+        self.grasps = load_grasps(self.grasp_name, self.grasp_seeds, self._open_qpos)
 
     # ------------------------------------------------------------------ episodes
     def _initialize_episode(self, env_idx: torch.Tensor, options: dict):
         with torch.device(self.device):
             for role in ROLES:
-                p, q = self.hand_starts[role].sample(len(env_idx))
+                root, p, q = self._role(role).root_qpos_for_start(self.hand_starts[role].sample(len(env_idx)))
+                self._base_joint_target[role][env_idx] = root
                 self._base_target[role][0][env_idx] = p
                 self._base_target[role][1][env_idx] = q
+                self._unreachable[role][env_idx] = False
             self._prev_action[env_idx] = 0.0
             self.start_in_grasps(self.grasps, env_idx)
+            if self.randomize_friction:
+                self._friction.sample(env_idx, self.noise_generator)
 
     def start_in_grasps(self, grasps: dict, env_idx: torch.Tensor = None):
         """Put each hand at its base target, in its grasp with its object in the hand, or open
@@ -145,10 +176,9 @@ class BimanualEnv(BaseEnv):
             for role in ROLES:
                 agent, grasp = self._role(role), grasps.get(role)
                 p, q = self._base_target[role][0][env_idx], self._base_target[role][1][env_idx]
-                hand_qpos = torch.tensor([grasp.hand_qpos[j] if grasp else 0.0 for j in agent.hand_joint_names])
-                qpos = agent.compose_qpos(p, q, hand_qpos.expand(b, -1))
-                agent.robot.set_qpos(qpos)
-                self._base_joint_target[role][env_idx] = qpos[:, agent.root_qpos_index]
+                qpos = grasp.hand_qpos if grasp else self._open_qpos[role]
+                hand_qpos = torch.tensor([qpos[j] for j in agent.hand_joint_names])
+                agent.robot.set_qpos(agent.compose_qpos(self._base_joint_target[role][env_idx], hand_qpos.expand(b, -1)))
                 agent.robot.set_qvel(torch.zeros(b, agent.robot.max_dof))
                 target = torch.tensor(
                     [grasp.finger_targets.get(j, 0.0) if grasp else 0.0 for j in agent.action_joint_names]
@@ -159,6 +189,10 @@ class BimanualEnv(BaseEnv):
                     obj = torch.tensor(grasp.object_in_base).expand(b, -1)
                     pose = Pose.create_from_pq(*se3.pose_mul(p, q, obj[:, :3], obj[:, 3:]))
                     place_at_rest(getattr(self, f"{role}_object"), pose)
+            self._place_contents(env_idx)
+
+    def _place_contents(self, env_idx: torch.Tensor):
+        """Put loose contents (e.g. beans in a cup) where they start, once the held objects are placed."""
 
     def _allocate_targets(self):
         """The persistent targets that actions change (see the module docstring)."""
@@ -167,8 +201,10 @@ class BimanualEnv(BaseEnv):
             self._base_target = {r: (torch.zeros(n, 3), torch.zeros(n, 4)) for r in ROLES}
             self._base_joint_target = {r: torch.zeros(n, len(self._role(r).root_joint_names)) for r in ROLES}
             self._finger_target = {r: torch.zeros(n, len(self._role(r).action_joint_names)) for r in ROLES}
+            self._unreachable = {r: torch.zeros(n, dtype=torch.bool) for r in ROLES}
             self._prev_action = torch.zeros(n, sum(self._action_sizes.values()))
         self._finger_limits = {r: self._role(r).finger_target_limits() for r in ROLES}
+        self._open_qpos = {r: self._role(r).open_hand_qpos() for r in ROLES}
 
     # ------------------------------------------------------------------ actions
     def _step_action(self, action):
@@ -183,6 +219,8 @@ class BimanualEnv(BaseEnv):
             )
         if torch.isnan(action).any():
             raise ValueError("action contains NaN")
+        if self.action_noise:
+            action = action + ACTION_NOISE * torch.randn(action.shape, generator=self.noise_generator, device=self.device)
         action = action.clamp(-1.0, 1.0)
         parts = spaces.split_action(action, self._action_sizes)
         for role in ROLES:
@@ -209,12 +247,44 @@ class BimanualEnv(BaseEnv):
                 self._base_target[role] = (p + self.base_position_scale * a[:, :3], se3.quaternion_multiply(dq, q))
         agent_action = {}
         for uid, role in zip(self.agent.agents_dict, ROLES):
-            agent_action[uid], self._base_joint_target[role] = self._role(role).controller_action(
-                self._base_joint_target[role], *self._base_target[role], self._finger_target[role]
-            )
+            agent = self._role(role)
+            root, p, q, self._unreachable[role] = agent.track_base(self._base_joint_target[role], *self._base_target[role])
+            self._base_joint_target[role], self._base_target[role] = root, (p, q)
+            agent_action[uid] = agent.controller_action(root, self._finger_target[role])
         super()._step_action(agent_action)
         self._prev_action = action
         return action
+
+    def reset(self, seed=None, options=None):
+        if seed is not None:  # seeded resets replay the noise too
+            self._noise_seed = int(seed if isinstance(seed, int) else seed[0])
+            self._noise_generator = None
+        return super().reset(seed=seed, options=options)
+
+    @property
+    def noise_generator(self) -> torch.Generator:
+        """The torch generator (on the sim device) of the randomization noise."""
+        if self._noise_generator is None:
+            self._noise_generator = torch.Generator(device=self.device)
+            if self._noise_seed is None:
+                self._noise_generator.seed()
+            else:
+                self._noise_generator.manual_seed(self._noise_seed)
+        return self._noise_generator
+
+    def get_info(self):
+        info = super().get_info()
+        info["unreachable_base_targets"] = sum(self._unreachable[role].int() for role in ROLES)
+        return info
+
+    def object_bodies(self) -> list:
+        """Every dynamic body of the task's objects: the held objects (all links of an articulated one) and
+        what a task adds (loose contents). ``randomize_friction`` draws their friction; grasp synthesis
+        makes them weightless while the hands close."""
+        bodies = []
+        for obj in (self.dominant_object, self.facilitating_object):
+            bodies += obj.articulation.links if isinstance(obj, Link) else [obj]
+        return bodies
 
     # ------------------------------------------------------------------ poses
     def _base_pose(self, role: str):
@@ -262,9 +332,14 @@ class BimanualEnv(BaseEnv):
         super()._after_reconfigure(options)
         components = self.observation_components()
         self._observers = {name: components[name] for name in self._observed}
+        if self.randomize_friction:
+            hands = [link for role in ROLES for link in self._role(role).robot.links]
+            self._friction = FrictionRandomization(dict(object=self.object_bodies(), hand=hands), self.num_envs, self.device)
 
     def _get_obs_extra(self, info: dict):
         obs = {name: observe() for name, observe in self._observers.items()}
+        if self.observation_noise:
+            obs = {name: noisy_observation(name, value, self.noise_generator) for name, value in obs.items()}
         if self.obs_previous_action:
             obs["prev_action"] = self._prev_action.clone()
         return obs
@@ -280,6 +355,7 @@ class BimanualEnv(BaseEnv):
             **{f"{r}_base_target": torch.cat(self._base_target[r], dim=-1).clone() for r in ROLES},
             **{f"{r}_base_joint_target": self._base_joint_target[r].clone() for r in ROLES},
             **{f"{r}_finger_target": self._finger_target[r].clone() for r in ROLES},
+            **{name: getattr(self, name).clone() for name in self.episode_buffers},
         )
         return state
 
@@ -296,6 +372,8 @@ class BimanualEnv(BaseEnv):
             self._base_target[r][1][idx] = target[:, 3:]
             self._finger_target[r][idx] = task[f"{r}_finger_target"].to(self.device)
             self._base_joint_target[r][idx] = task[f"{r}_base_joint_target"].to(self.device)
+        for name in self.episode_buffers:
+            getattr(self, name)[idx] = task[name].to(self.device)
 
     # ------------------------------------------------------------------ reward
     def hand_distance_reward(self, info: dict) -> torch.Tensor:
@@ -392,6 +470,23 @@ class HandStart:
     def nominal(self):
         """The middle of the range, not rolled: (p (1, 3), q (1, 4))."""
         return (torch.tensor(self.low) + torch.tensor(self.high))[None] / 2, self.q[None].clone()
+
+
+@dataclass(frozen=True)
+class ArmStart:
+    """Where an arm-carried hand starts: the arm's joint angles ``q`` plus ~ U(low, high) per joint, as in
+    the paper's sampling procedure for the arm tasks (Appendix D); the hand base pose follows from them."""
+
+    q: tuple
+    low: tuple = (0.0,) * 7
+    high: tuple = (0.0,) * 7
+
+    def sample(self, b: int) -> torch.Tensor:
+        low, high = torch.tensor(self.low), torch.tensor(self.high)
+        return torch.tensor(self.q) + low + (high - low) * torch.rand(b, len(self.q))
+
+    def nominal(self) -> torch.Tensor:
+        return torch.tensor(self.q)[None]
 
 
 def _check_kwargs(cls, kwargs: dict):

@@ -6,7 +6,8 @@ not dropped before the fingers meet it), lets gravity act, and stores the settle
 joint positions, finger targets and the object's pose in the hand base frame. Resets start from
 that state, so a grasp is in contact equilibrium from the first step and holds by friction alone.
 
-Stored next to the task files: ``tasks/grasps/<task module>.json``. Regenerate with
+Stored next to the task files: ``tasks/grasps/<task module>.json`` (``<task module>_allegro.json`` for an arm
+task with ``facilitating_hand="allegro"``). Regenerate with
 ``python -m asymdex_ms.envs.grasps --env-id BlockInCup-v1`` after changing a hand or an object.
 """
 import json
@@ -17,7 +18,6 @@ import torch
 import tyro
 
 from mani_skill import logger
-from mani_skill.utils.structs.link import Link
 
 GRASP_DIR = Path(__file__).parent / "tasks" / "grasps"
 
@@ -42,56 +42,57 @@ class Grasp:
     object_in_base: list
 
 
-def grasp_file(task_module: str) -> Path:
-    return GRASP_DIR / f"{task_module.rsplit('.', 1)[-1]}.json"
+def grasp_file(name: str) -> Path:
+    return GRASP_DIR / f"{name}.json"
 
 
-def from_seed(seed: GraspSeed, hand_joints: list) -> Grasp:
-    return Grasp({j: 0.0 for j in hand_joints}, dict(seed.close), list(seed.object_in_base))
+def from_seed(seed: GraspSeed, open_qpos: dict) -> Grasp:
+    """The seed as a grasp of the open hand (``open_qpos``: hand joint -> position)."""
+    return Grasp(dict(open_qpos), dict(seed.close), list(seed.object_in_base))
 
 
-def load_grasps(task_module: str, seeds: dict, hand_joints: dict) -> dict:
+def load_grasps(name: str, seeds: dict, open_qpos: dict) -> dict:
     """role -> Grasp from the stored file; the raw seeds (open hand) if it does not exist yet."""
-    path = grasp_file(task_module)
+    path = grasp_file(name)
     if not path.exists():
         logger.warning(f"No stored grasps at {path}; starting from the open-hand seeds (run asymdex_ms.envs.grasps)")
-        return {role: from_seed(seed, hand_joints[role]) for role, seed in seeds.items()}
+        return {role: from_seed(seed, open_qpos[role]) for role, seed in seeds.items()}
     return {role: Grasp(**g) for role, g in json.loads(path.read_text()).items()}
 
 
-def _set_gravity(obj, on: bool):
-    """Gravity on or off for an actor, or for every link of the articulated object a link belongs to."""
-    for body in obj.articulation.links if isinstance(obj, Link) else [obj]:
-        body.disable_gravity = not on
-
-
-def synthesize(env_id: str = "BlockInCup-v1", close_s: float = 0.75, settle_s: float = 0.5) -> Path:
-    """Close each hand on its object from the task's seeds and store the settled grasps."""
+def synthesize(
+    env_id: str = "BlockInCup-v1", facilitating_hand: str | None = None, close_s: float = 0.75, settle_s: float = 0.5
+) -> Path:
+    """Close each hand on its object from the task's seeds and store the settled grasps
+    (``facilitating_hand``: for the arm tasks, which hand's grasps; default: the task's default)."""
     import gymnasium as gym
 
     import asymdex_ms  # noqa: F401  (registers the envs)
     from asymdex_ms.envs.relative_control import relative_pose
 
-    env = gym.make(env_id, space="sym", num_envs=1, sim_backend="cpu")
+    hand = {} if facilitating_hand is None else dict(facilitating_hand=facilitating_hand)
+    no_randomization = dict(observation_noise=False, action_noise=False, randomize_friction=False)
+    env = gym.make(env_id, space="sym", num_envs=1, sim_backend="cpu", **hand, **no_randomization)
     env.reset(seed=0)
     u = env.unwrapped
     for role in u.hand_starts:  # grasps are made with the hands at their nominal poses
-        p, q = u.hand_starts[role].nominal()
-        u._base_target[role] = (p.to(u.device), q.to(u.device))
-    seeds = {role: from_seed(seed, getattr(u, role).hand_joint_names) for role, seed in u.grasp_seeds.items()}
+        with torch.device(u.device):
+            root, p, q = getattr(u, role).root_qpos_for_start(u.hand_starts[role].nominal())
+        u._base_joint_target[role], u._base_target[role] = root, (p, q)
+    seeds = {role: from_seed(seed, getattr(u, role).open_hand_qpos()) for role, seed in u.grasp_seeds.items()}
     u.start_in_grasps(seeds)
     objs = {role: getattr(u, f"{role}_object") for role in seeds}
     closed = {role: u._finger_target[role].clone() for role in seeds}
     zero = torch.zeros(env.action_space.shape)
-    for obj in objs.values():
-        _set_gravity(obj, False)
+    for body in u.object_bodies():
+        body.disable_gravity = True
     steps = int(close_s * u.control_freq)
     for i in range(steps):  # close gradually, so the fingers meet the object without knocking it away
         for role in seeds:
             u._finger_target[role] = closed[role] * (i + 1) / steps
         env.step(zero)
-    for obj in objs.values():
-        _set_gravity(obj, True)
+    for body in u.object_bodies():
+        body.disable_gravity = False
     for _ in range(int(settle_s * u.control_freq)):
         env.step(zero)
     grasps = {}
@@ -102,7 +103,7 @@ def synthesize(env_id: str = "BlockInCup-v1", close_s: float = 0.75, settle_s: f
         qpos = dict(zip(agent.hand_joint_names, agent.hand_qpos()[0].tolist()))
         targets = dict(zip(agent.action_joint_names, closed[role][0].tolist()))  # within the joint limits
         grasps[role] = asdict(Grasp(qpos, targets, rel.tolist()))
-    path = grasp_file(type(u).__module__)
+    path = grasp_file(u.grasp_name)
     env.close()
     path.parent.mkdir(parents=True, exist_ok=True)
     path.write_text(json.dumps(grasps, indent=1))

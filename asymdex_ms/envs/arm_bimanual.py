@@ -1,0 +1,46 @@
+"""The shared base of the arm tasks: two Kinova Gen3 arms, the dominant Allegro hand and the facilitating
+Ability (or Allegro) hand, as in the paper's real-world set-up (Sec. 5.2, Appendix D).
+
+What differs from the Shadow tasks lives here once:
+- the robots stand on fixed roots, side by side and facing +x: the dominant arm at y = +0.15, the
+  facilitating arm at y = -0.15, both 0.6 m above the ground;
+- episodes start from arm joint angles (``ArmStart``, the paper's defaults and ranges), not base poses;
+- the observation holds hand joint positions and poses only (no velocities, no previous action), which
+  gives Appendix D's dimensions: with ``facilitating_hand="allegro"`` obs 60 / 44 / 53 / 30 and action
+  44 / 28 / 38 / 22 (sym / asym / rel / asymdex). The Ability hand (default, as on the hardware) has
+  10 observed joints and 6 acted ones: obs 54 / 44 / 47 / 30, action 34 / 28 / 28 / 22;
+- the observation noise of the paper's table is on by default;
+- a unit base action turns the base by 0.02 rad (1.2 rad/s at 60 Hz), within what the arm's joint velocity
+  limits allow, and moves it by 0.01 m (0.6 m/s) as in the Shadow tasks.
+"""
+import sapien
+
+from asymdex_ms.envs.bimanual import BimanualEnv
+
+FACILITATING_HANDS = {"ability": "kinova_gen3_ability", "allegro": "kinova_gen3_allegro_left"}
+DOMINANT_ARM = "kinova_gen3_allegro"
+
+
+class ArmBimanualEnv(BimanualEnv):
+    """Base class of the arm tasks; see the module docstring."""
+
+    SUPPORTED_ROBOTS = [(DOMINANT_ARM, uid) for uid in FACILITATING_HANDS.values()]
+    robot_poses = (sapien.Pose(p=[0.0, 0.15, 0.6]), sapien.Pose(p=[0.0, -0.15, 0.6]))
+    base_rotation_scale = 0.02  # rad per unit action and step
+    obs_joint_velocities = False
+    obs_previous_action = False
+    randomization_defaults = dict(observation_noise=True, action_noise=False, randomize_friction=False)
+    camera_look_at = ([1.3, -0.55, 1.25], [0.55, 0.0, 0.85])
+
+    def __init__(self, *args, facilitating_hand: str = "ability", **kwargs):
+        if facilitating_hand not in FACILITATING_HANDS:
+            raise ValueError(f"facilitating_hand {facilitating_hand!r} is not known; valid: {sorted(FACILITATING_HANDS)}")
+        if kwargs.get("robot_uids") is not None:
+            raise ValueError("the arm tasks choose their robots; pick the facilitating hand with facilitating_hand=")
+        self.facilitating_hand = facilitating_hand
+        super().__init__(*args, robot_uids=(DOMINANT_ARM, FACILITATING_HANDS[facilitating_hand]), **kwargs)
+
+    @property
+    def grasp_name(self) -> str:
+        name = super().grasp_name
+        return name if self.facilitating_hand == "ability" else f"{name}_{self.facilitating_hand}"

@@ -1,0 +1,82 @@
+"""Domain randomization of the paper's table (Appendix D): friction per episode, observation and action noise.
+
+- Friction: every parallel env gets its own PhysX material for its objects and one for its hands, made
+  once when the scene is built; each episode draws both friction coefficients (static = dynamic) from
+  ``friction_range`` and writes them into those materials. Rebuilding the scene is never needed, so this
+  also suits the GPU sim, where the scene cannot change after it is set up.
+- Observation noise is added per component kind (see ``OBSERVATION_NOISE``); action noise to the policy's
+  action before it is clipped to [-1, 1]. Both draw from a torch generator on the sim device, seeded by
+  ``reset(seed=...)``, so seeded episodes replay exactly.
+"""
+
+import sapien.physx as physx
+import torch
+
+# Which noise each observed component gets (the paper's table): hand joints N(0, 0.2) rad; hand base
+# position N(0, 0.02) m and orientation N(0, 0.05) on the quaternion (then normalized); object position
+# N(0, 0.02) m. Joint velocities and the previous action are not noised.
+OBSERVATION_NOISE = dict(hand_joints=0.2, hand_position=0.02, hand_orientation=0.05, object_position=0.02)
+ACTION_NOISE = 0.1
+FRICTION_RANGE = (0.5, 1.5)
+
+
+def component_kind(name: str) -> str | None:
+    """'joints', 'hand_pose' or 'object_pose' for an observation component (see spaces.py), or None."""
+    if name.endswith("_qpos"):
+        return "joints"
+    if name.endswith("_base") or name == "dominant_base_in_P_f":
+        return "hand_pose"
+    if name.endswith("_object") or "_object_in_" in name:
+        return "object_pose"
+    return None
+
+
+def noisy_observation(name: str, value: torch.Tensor, generator: torch.Generator) -> torch.Tensor:
+    """``value`` with the paper's observation noise for the component ``name``."""
+    kind = component_kind(name)
+    noise = lambda std, like: std * torch.randn(like.shape, generator=generator, device=like.device)  # noqa: E731
+    if kind == "joints":
+        return value + noise(OBSERVATION_NOISE["hand_joints"], value)
+    if kind is None:
+        return value
+    p, q = value[:, :3], value[:, 3:]
+    if kind == "hand_pose":
+        p = p + noise(OBSERVATION_NOISE["hand_position"], p)
+        q = q + noise(OBSERVATION_NOISE["hand_orientation"], q)
+        q = q / q.norm(dim=-1, keepdim=True)
+    else:
+        p = p + noise(OBSERVATION_NOISE["object_position"], p)
+    return torch.cat([p, q], dim=-1)
+
+
+def _components(body):
+    """The per-env PhysX bodies of an actor or a link (ManiSkill keeps one per parallel env)."""
+    return [obj if isinstance(obj, physx.PhysxRigidBaseComponent) else obj.find_component_by_type(physx.PhysxRigidBaseComponent)
+            for obj in body._objs]
+
+
+class FrictionRandomization:
+    """Per-env, per-episode friction of two groups of bodies: the objects and the hands."""
+
+    groups = ("object", "hand")
+
+    def __init__(self, bodies: dict, num_envs: int, device):
+        """``bodies``: group -> list of actors/links. Gives each env its own material per group."""
+        self.materials = {g: [physx.PhysxMaterial(1.0, 1.0, 0.0) for _ in range(num_envs)] for g in self.groups}
+        for group, members in bodies.items():
+            for body in members:
+                for env, component in enumerate(_components(body)):
+                    for shape in component.get_collision_shapes():
+                        shape.set_physical_material(self.materials[group][env])
+        self.friction = torch.ones(num_envs, len(self.groups), device=device)
+        """(N, 2) the friction coefficients in use: objects, hands"""
+
+    def sample(self, env_idx: torch.Tensor, generator: torch.Generator):
+        low, high = FRICTION_RANGE
+        mu = low + (high - low) * torch.rand(len(env_idx), len(self.groups), generator=generator, device=env_idx.device)
+        self.friction[env_idx] = mu
+        # Materials are host objects, one per env: a reset sets the few that it draws.
+        for env, values in zip(env_idx.tolist(), mu.tolist()):
+            for group, value in zip(self.groups, values):
+                self.materials[group][env].static_friction = value
+                self.materials[group][env].dynamic_friction = value

@@ -1,0 +1,74 @@
+import numpy as np
+
+from mani_skill.utils.registration import register_env
+
+from asymdex_ms.envs.arm_bimanual import ArmBimanualEnv
+from asymdex_ms.envs.bimanual import ArmStart
+from asymdex_ms.envs.grasps import GraspSeed
+from asymdex_ms.envs.tasks.block_in_cup import BlockInCupEnv
+
+HALF_PI = np.pi / 2
+
+
+def cup_on_palm(facilitating_hand: str, height: float) -> GraspSeed:
+    """The facilitating hand's grasp of an open cup standing on its palm (mouth up at the default joint
+    angles): the cup axis along the palm normal (the hand's +x), the fingers curled up its side."""
+    if facilitating_hand == "ability":
+        pose = [0.03 + height / 2, 0.0, 0.06, 0.7071068, 0.0, 0.7071068, 0.0]
+        close = dict(thumb_q1=-0.3, thumb_q2=0.8, index_q1=0.9, middle_q1=0.9, ring_q1=0.9, pinky_q1=0.9)
+    else:
+        pose = [0.015 + height / 2, 0.0, 0.07, 0.7071068, 0.0, 0.7071068, 0.0]
+        close = {f"joint_{i}.0": 1.2 for i in (1, 5, 9)} | {"joint_12.0": 0.3}
+    return GraspSeed(object_in_base=pose, close=close)
+
+
+@register_env("BlockInCupArm-v1", max_episode_steps=150)
+class BlockInCupArmEnv(ArmBimanualEnv, BlockInCupEnv):
+    """
+    BlockInCup-v1's objects, success test and reward (inherited), on the arms.
+
+    **Task Description:**
+    Two Kinova Gen3 arms hold a 5 cm block (dominant Allegro hand, palm down, the block under it) and a cup
+    with a 10 cm inner diameter (facilitating Ability hand, palm up, the cup standing on it). They must
+    put the block into the cup: the simulated counterpart of the paper's real-world block-in-cup task.
+
+    **Randomizations:**
+    - arm joint angles (Appendix D): dominant [0, 0.8, 0, pi/2 + 0.5, 0, -1.3, -pi/2] plus U(-0.1, 0.1)
+      on joints 1-4, U(-0.2, 0.2) on joints 5-6, U(-0.3, 0.3) on joint 7; facilitating
+      [0, 0.8, 0, pi/2 + 0.5, 0, -1.3, 0] plus U(-0.1, 0.1) on joints 4-7
+    - block and cup start in their hands' grasps (held by contact and friction only)
+    - observation noise of the paper's table (``observation_noise=False`` turns it off)
+    - the arms stand side by side 0.3 m apart, both facing +x (see arm_bimanual.py)
+
+    **Success Conditions:**
+    - the block centre is within 0.035 m of the cup centre (only possible with the block inside).
+
+    **Failure:** the block or the cup falls to the ground (episodes also end at the time limit:
+    150 control steps = 2.5 s at 60 Hz).
+
+    Objects: block 0.05 m cube, 0.0625 kg; cup outer diameter 0.11 m, inner 0.10 m, height 0.08 m,
+    bottom 0.008 m, concave collision from coacd convex parts.
+    """
+
+    cup_dims = dict(outer_radius=0.055, inner_radius=0.05, height=0.08, bottom=0.008)
+    hand_starts = dict(
+        dominant=ArmStart(
+            q=(0.0, 0.8, 0.0, HALF_PI + 0.5, 0.0, -1.3, -HALF_PI),
+            low=(-0.1,) * 4 + (-0.2,) * 2 + (-0.3,),
+            high=(0.1,) * 4 + (0.2,) * 2 + (0.3,),
+        ),
+        facilitating=ArmStart(
+            q=(0.0, 0.8, 0.0, HALF_PI + 0.5, 0.0, -1.3, 0.0), low=(0.0,) * 3 + (-0.1,) * 4, high=(0.0,) * 3 + (0.1,) * 4
+        ),
+    )
+
+    @property
+    def grasp_seeds(self):
+        # Hand frames: fingers +z, palm facing +x, wrist at the origin.
+        dominant = GraspSeed(
+            # palm down, the block under the palm; the fingers hook under it, the thumb presses it against them
+            object_in_base=[0.03, 0.0, 0.13, 1.0, 0.0, 0.0, 0.0],
+            close={f"joint_{f + k}.0": angle for f in (0, 4, 8) for k, angle in ((1, 0.7), (2, 1.4), (3, 1.2))}
+            | {"joint_12.0": 1.39, "joint_13.0": 0.6, "joint_14.0": 1.0, "joint_15.0": 0.8},
+        )
+        return dict(dominant=dominant, facilitating=cup_on_palm(self.facilitating_hand, self.cup_dims["height"]))

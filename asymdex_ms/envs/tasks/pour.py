@@ -1,0 +1,155 @@
+import numpy as np
+import sapien
+import torch
+
+from mani_skill.utils.building import actors
+from mani_skill.utils.registration import register_env
+from mani_skill.utils.structs.pose import Pose
+
+from asymdex_ms.assets import objects
+from asymdex_ms.envs import se3
+from asymdex_ms.envs.arm_bimanual import ArmBimanualEnv
+from asymdex_ms.envs.bimanual import ArmStart, world_point
+from asymdex_ms.envs.building import mesh_actor
+from asymdex_ms.envs.grasps import GraspSeed
+from asymdex_ms.envs.tasks.block_in_cup_arm import BlockInCupArmEnv, cup_on_palm
+
+HALF_PI = np.pi / 2
+
+
+@register_env("Pour-v1", max_episode_steps=200)
+class PourEnv(ArmBimanualEnv):
+    """
+    **Task Description:**
+    The dominant Allegro hand holds a small cup with beans in it by its handle (palm down, the handle
+    across the fingers); the facilitating Ability hand holds an open cup standing on its palm. They must
+    bring the rims together and pour, keeping the facilitating cup upright: the simulated counterpart
+    of the paper's real-world pour task.
+
+    **Randomizations:**
+    - arm joint angles (Appendix D): dominant [0.2, 0.8, 0, pi/2 + 0.5, 0, -1.3, -pi/2] plus U(-0.1, 0.1)
+      on joints 1-4, U(-0.2, 0.2) on joints 5-6, U(-1.1, 0.6) on joint 7; facilitating
+      [-0.2, 0.8, 0, pi/2 + 0.5, 0, -1.3, 0] plus U(-0.1, 0.1) on joints 4-7
+    - both cups start in their hands' grasps (held by contact and friction only), the beans at rest
+      in the dominant cup
+    - observation noise of the paper's table (``observation_noise=False`` turns it off)
+
+    **Success Conditions:** (the paper's)
+    - the rims' centres are within 0.035 m and the facilitating cup is upright (its axis within ~25 deg
+      of the vertical). ``info["beans_transferred"]`` counts the beans inside the facilitating cup.
+
+    **Failure:** either cup falls to the ground (episodes also end at the time limit: 200 control steps).
+
+    Objects: dominant cup outer diameter 0.07 m, inner 0.062 m, 0.08 m tall, with a 0.11 m handle
+    (0.024 m wide, 0.02 m thick) flush with its rim; facilitating cup as in BlockInCupArm-v1 (inner diameter 0.10 m);
+    27 beans, spheres 0.012 m across, 0.9 g each.
+    """
+
+    cup_dims = dict(
+        dominant=dict(outer_radius=0.035, inner_radius=0.031, height=0.08, bottom=0.005, handle=(0.11, 0.024, 0.02)),
+        facilitating=BlockInCupArmEnv.cup_dims,
+    )
+    object_density = 500.0
+    bean_radius, bean_density, bean_layers = 0.006, 1000.0, 3
+    rim_distance = 0.035
+    upright_cos = 0.9
+    # The paper's default angles turn both arms inwards (joint 1 at +-0.2): bases 0.5 m apart keep the hands
+    # 0.28 m apart at the start.
+    robot_poses = (sapien.Pose(p=[0.0, 0.25, 0.6]), sapien.Pose(p=[0.0, -0.25, 0.6]))
+    cup_orient_weight = 0.5  # beta_3 / beta_2: R_progress here is -|rim_d - rim_f| + 0.5 R_cup_orient
+    progress_bound = cup_orient_weight
+    hand_starts = dict(
+        dominant=ArmStart(
+            q=(0.2, 0.8, 0.0, HALF_PI + 0.5, 0.0, -1.3, -HALF_PI),
+            low=(-0.1,) * 4 + (-0.2,) * 2 + (-1.1,),
+            high=(0.1,) * 4 + (0.2,) * 2 + (0.6,),
+        ),
+        facilitating=ArmStart(
+            q=(-0.2, 0.8, 0.0, HALF_PI + 0.5, 0.0, -1.3, 0.0), low=(0.0,) * 3 + (-0.1,) * 4, high=(0.0,) * 3 + (0.1,) * 4
+        ),
+    )
+
+    @classmethod
+    def cup_paths(cls) -> dict:
+        return {role: objects.cup(**dims) for role, dims in cls.cup_dims.items()}
+
+    @property
+    def grasp_seeds(self):
+        # The handle across the Allegro fingers (along the hand's y), hooked by them (the thumb stays off it),
+        # the cup upright on the hand's +y side:
+        # the cup frame's x (its handle points along -x) on the hand's y, its axis on the hand's -x (up).
+        dominant = GraspSeed(
+            object_in_base=[0.055, 0.086, 0.12, 0.5, -0.5, -0.5, 0.5],
+            close={f"joint_{f + k}.0": angle for f in (0, 4, 8) for k, angle in ((1, 0.3), (2, 1.7), (3, 1.7))}
+            | {"joint_12.0": 0.3, "joint_13.0": 0.6, "joint_14.0": 1.0, "joint_15.0": 0.8},
+        )
+        return dict(dominant=dominant, facilitating=cup_on_palm(self.facilitating_hand, self.cup_dims["facilitating"]["height"]))
+
+    def _load_scene(self, options: dict):
+        super()._load_scene(options)
+        paths = self.cup_paths()
+        self.cup_d = mesh_actor(self.scene, paths["dominant"], "cup_d", [0.9, 0.6, 0.1, 1], self.object_density,
+                                sapien.Pose(p=[0.6, 0.2, 0.9]))
+        self.cup_f = mesh_actor(self.scene, paths["facilitating"], "cup_f", [0.2, 0.45, 0.85, 1], self.object_density,
+                                sapien.Pose(p=[0.6, -0.2, 0.9]))
+        self.beans = [
+            actors.build_sphere(self.scene, self.bean_radius, [0.45, 0.25, 0.1, 1], f"bean_{i}",
+                                initial_pose=sapien.Pose(p=[0.0, 0.4 + 0.02 * i, 0.02]))
+            for i in range(9 * self.bean_layers)
+        ]
+        for bean in self.beans:
+            bean.set_mass(self.bean_density * 4 / 3 * np.pi * self.bean_radius**3)
+        self.dominant_object, self.facilitating_object = self.cup_d, self.cup_f
+
+    def bean_slots(self) -> torch.Tensor:
+        """(B, 3) bean centres in the dominant cup's frame: 3 x 3 per layer, resting on the bottom."""
+        d, gap = self.cup_dims["dominant"], 2.1 * self.bean_radius
+        floor = -d["height"] / 2 + d["bottom"] + self.bean_radius + 0.001
+        grid = [(i * gap, j * gap) for i in (-1, 0, 1) for j in (-1, 0, 1)]
+        return torch.tensor([(x, y, floor + k * gap) for k in range(self.bean_layers) for x, y in grid])
+
+    def _place_contents(self, env_idx: torch.Tensor):
+        cup = self.cup_d.pose
+        p, q = cup.p[env_idx], cup.q[env_idx]
+        for bean, slot in zip(self.beans, self.bean_slots().to(self.device)):
+            bean.set_pose(Pose.create_from_pq(p + se3.quaternion_apply(q, slot.expand(len(env_idx), -1))))
+            bean.set_linear_velocity(torch.zeros(len(env_idx), 3, device=self.device))
+            bean.set_angular_velocity(torch.zeros(len(env_idx), 3, device=self.device))
+
+    def rims(self):
+        """World centres of the two cups' mouths."""
+        return tuple(world_point(cup, [0, 0, self.cup_dims[role]["height"] / 2])
+                     for cup, role in ((self.cup_d, "dominant"), (self.cup_f, "facilitating")))
+
+    def beans_in_facilitating_cup(self) -> torch.Tensor:
+        d = self.cup_dims["facilitating"]
+        inv_p, inv_q = se3.pose_inv(self.cup_f.pose.p, self.cup_f.pose.q)
+        count = torch.zeros(self.num_envs, dtype=torch.int32, device=self.device)
+        for bean in self.beans:
+            local = inv_p + se3.quaternion_apply(inv_q, bean.pose.p)
+            inside = (local[:, :2].norm(dim=-1) < d["inner_radius"]) & (local[:, 2] > -d["height"] / 2) & (
+                local[:, 2] < d["height"] / 2)
+            count += inside.int()
+        return count
+
+    def evaluate(self):
+        rim_d, rim_f = self.rims()
+        distance = torch.linalg.norm(rim_d - rim_f, dim=-1)
+        upright = se3.quaternion_apply(self.cup_f.pose.q, torch.tensor([0.0, 0.0, 1.0], device=self.device).expand(self.num_envs, -1))[:, 2]
+        return dict(
+            success=(distance < self.rim_distance) & (upright > self.upright_cos),
+            fail=self.held_object_fell(),
+            rim_distance=distance,
+            cup_f_upright=upright,
+            beans_transferred=self.beans_in_facilitating_cup(),
+        )
+
+    def hand_distance_reward(self, info):
+        return self.palm_reward(self.rims()[1])
+
+    def progress_reward(self, info):
+        return -info["rim_distance"] + self.cup_orient_weight * info["cup_f_upright"]
+
+    def object_bodies(self):
+        return super().object_bodies() + self.beans
+

@@ -1,0 +1,158 @@
+import numpy as np
+import sapien
+import torch
+
+from mani_skill.utils.registration import register_env
+
+from asymdex_ms.envs import se3
+from asymdex_ms.envs.arm_bimanual import ArmBimanualEnv
+from asymdex_ms.envs.bimanual import ArmStart
+from asymdex_ms.envs.grasps import GraspSeed
+
+HALF_PI = np.pi / 2
+# Cylinders in SAPIEN run along x; this pose turns them along the jar's z axis.
+ALONG_Z = [0.7071068, 0.0, -0.7071068, 0.0]
+
+
+@register_env("TwistLid-v1", max_episode_steps=300)
+class TwistLidEnv(ArmBimanualEnv):
+    """
+    **Task Description:**
+    The facilitating Ability hand holds a jar standing on its palm; the dominant Allegro hand starts open
+    above the jar's lid and must twist the lid (on a revolute joint, as the articulated bottle of the
+    twisting work the paper cites) by more than 3 pi. The simulated counterpart of the paper's twist-lid task.
+
+    **Randomizations:**
+    - arm joint angles (Appendix D): dominant [0.1, 0.5, 0, pi/2 + 0.55, 0.75, -1.5, -pi/2 - 0.2] plus
+      U(-0.05, 0.05) on joint 5, U(-0.2, 0) on joint 6, U(-0.1, 0.1) on joint 7; facilitating fixed at
+      [-0.1, 0.8, 0, pi/2 + 0.5, -0.7, -1.35, -0.1]
+    - the jar starts in the facilitating hand's grasp (held by contact and friction only)
+    - domain randomization of the paper's table, all on by default: object and hand friction U(0.5, 1.5)
+      per episode, observation noise, action noise N(0, 0.1)
+
+    **Success Conditions:**
+    - the lid has turned by more than 3 pi (accumulated, in the opening direction: anticlockwise seen from
+      above the lid) within the time limit of 300 control steps (5 s).
+
+    **Failure:** the jar falls to the ground.
+
+    Objects: an articulated jar, body 0.10 m diameter and 0.08 m tall (0.25 kg), lid 0.104 m diameter and
+    0.02 m tall (68 g) on a revolute joint about the jar axis, with a little viscous resistance
+    (``lid_damping``). Arms: the dominant arm faces the facilitating one from across the jar (the paper's
+    default angles then put the dominant palm 4 cm above the lid).
+    """
+
+    robot_poses = (sapien.Pose(p=[1.138, -0.18, 0.70], q=[0.0, 0.0, 0.0, 1.0]), sapien.Pose(p=[0.0, -0.15, 0.6]))
+    randomization_defaults = dict(observation_noise=True, action_noise=True, randomize_friction=True)
+    jar_radius, jar_half_height = 0.05, 0.04
+    lid_radius, lid_half_height = 0.052, 0.01
+    object_density = 400.0
+    lid_damping = 2e-3  # N m s/rad
+    success_angle = 3 * np.pi
+    # R = R_finger + 0.5 R_orient + 20 R_twist + 10 R_hand_dist_penalty - 0.005 |a|^2 + 10 success (see below)
+    reward_weights = (1.0, 1.0, 0.005, 10.0)
+    orient_weight, twist_weight, penalty_weight = 0.5, 20.0, 10.0
+    progress_bound = orient_weight  # R_twist per step is small next to it
+    episode_buffers = ("lid_turned", "lid_delta", "_lid_previous")
+    hand_starts = dict(
+        dominant=ArmStart(
+            q=(0.1, 0.5, 0.0, HALF_PI + 0.55, 0.75, -1.5, -HALF_PI - 0.2),
+            low=(0.0,) * 4 + (-0.05, -0.2, -0.1),
+            high=(0.0,) * 4 + (0.05, 0.0, 0.1),
+        ),
+        facilitating=ArmStart(q=(-0.1, 0.8, 0.0, HALF_PI + 0.5, -0.7, -1.35, -0.1)),
+    )
+
+    @property
+    def grasp_seeds(self):
+        # the jar standing on the palm (the hand's +x), its axis along the palm normal, the fingers around it
+        if self.facilitating_hand == "ability":
+            pose = [0.03 + self.jar_half_height, 0.01, 0.06, 0.7071068, 0.0, 0.7071068, 0.0]
+            close = dict(thumb_q1=-0.3, thumb_q2=1.0, index_q1=1.2, middle_q1=1.2, ring_q1=1.2, pinky_q1=1.2)
+        else:
+            pose = [0.015 + self.jar_half_height, 0.0, 0.07, 0.7071068, 0.0, 0.7071068, 0.0]
+            close = {f"joint_{i}.0": 1.2 for i in (1, 5, 9)} | {"joint_12.0": 0.3}
+        return dict(facilitating=GraspSeed(object_in_base=pose, close=close))
+
+    def _load_scene(self, options: dict):
+        super()._load_scene(options)
+        glass = sapien.render.RenderMaterial(base_color=[0.75, 0.8, 0.7, 1])
+        red = sapien.render.RenderMaterial(base_color=[0.85, 0.15, 0.1, 1])
+        white = sapien.render.RenderMaterial(base_color=[0.95, 0.95, 0.95, 1])
+        builder = self.scene.create_articulation_builder()
+        builder.initial_pose = sapien.Pose(p=[0.55, -0.3, 0.5])
+        body = builder.create_link_builder()
+        body.set_name("jar")
+        pose = sapien.Pose(q=ALONG_Z)
+        body.add_cylinder_collision(pose, self.jar_radius, self.jar_half_height, density=self.object_density)
+        body.add_cylinder_visual(pose, self.jar_radius, self.jar_half_height, material=glass)
+        lid = builder.create_link_builder(body)
+        lid.set_name("lid")
+        lid.set_joint_name("lid_joint")
+        lid.add_cylinder_collision(pose, self.lid_radius, self.lid_half_height, density=self.object_density)
+        lid.add_cylinder_visual(pose, self.lid_radius, self.lid_half_height, material=red)
+        # a white mark on the lid's rim, so its turning shows in videos
+        lid.add_box_visual(sapien.Pose(p=[self.lid_radius - 0.006, 0, self.lid_half_height]), [0.006, 0.003, 0.001], white)
+        # the joint's axis is its frame's x: turned onto the jar axis, the lid frame stays the jar's
+        lid.set_joint_properties(
+            "revolute",
+            limits=[[-np.inf, np.inf]],
+            pose_in_parent=sapien.Pose(p=[0, 0, self.jar_half_height + self.lid_half_height], q=ALONG_Z),
+            pose_in_child=sapien.Pose(q=ALONG_Z),
+        )
+        jar = builder.build(name="jar")
+        jar.active_joints[0].set_drive_properties(stiffness=0.0, damping=self.lid_damping)
+        self.jar_articulation = jar
+        self.jar, self.lid = jar.links
+        self.dominant_object, self.facilitating_object = self.lid, self.jar
+        n = self.num_envs
+        self.lid_turned = torch.zeros(n, device=self.device)
+        """accumulated lid angle this episode (rad, + opens)"""
+        self.lid_delta = torch.zeros(n, device=self.device)
+        """the lid's turn during the last control step (R_twist)"""
+        self._lid_previous = torch.zeros(n, device=self.device)
+
+    def _initialize_episode(self, env_idx: torch.Tensor, options: dict):
+        super()._initialize_episode(env_idx, options)
+        self.lid_turned[env_idx] = 0.0
+        self.lid_delta[env_idx] = 0.0
+        self._lid_previous[env_idx] = 0.0
+
+    def _after_control_step(self):
+        # The joint reading may wrap at +-pi; a lid turns far less than pi in one control step.
+        angle = self.jar_articulation.get_qpos()[:, 0]
+        self.lid_delta = torch.remainder(angle - self._lid_previous + np.pi, 2 * np.pi) - np.pi
+        self.lid_turned = self.lid_turned + self.lid_delta
+        self._lid_previous = angle
+
+    def evaluate(self):
+        up = torch.tensor([0.0, 0.0, 1.0], device=self.device).expand(self.num_envs, -1)
+        return dict(
+            success=self.lid_turned > self.success_angle,
+            fail=self.jar.pose.p[:, 2] < self.fall_height,
+            lid_turned=self.lid_turned.clone(),
+            jar_upright=se3.quaternion_apply(self.jar.pose.q, up)[:, 2],
+        )
+
+    def finger_reward(self) -> torch.Tensor:
+        """The finger contact reward: mean over the dominant fingertips of exp(-d / 1 cm), d the tip's
+        distance to the lid's side surface; ~1 for a tip touching the lid."""
+        lid = self.lid.pose
+        inv_p, inv_q = se3.pose_inv(lid.p, lid.q)
+        rewards = []
+        for tip in self.dominant.tip_links.values():
+            local = inv_p + se3.quaternion_apply(inv_q, tip.pose.p)
+            radial = (local[:, :2].norm(dim=-1) - self.lid_radius).clamp_min(0)
+            axial = (local[:, 2].abs() - self.lid_half_height).clamp_min(0)
+            rewards.append(torch.exp(-torch.sqrt(radial**2 + axial**2) / 0.01))
+        return torch.stack(rewards).mean(0)
+
+    def hand_distance_reward(self, info):
+        """R_finger_dist + 10 R_hand_dist_penalty, the penalty -max(0.1 - |x_f - x_d|, 0) for palms closer
+        than 0.1 m (the paper's -min(|x_f - x_d| - 0.1, 0) with its sign made a penalty)."""
+        distance = torch.linalg.norm(self.facilitating.palm_link.pose.p - self.dominant.palm_link.pose.p, dim=-1)
+        return self.finger_reward() - self.penalty_weight * (0.1 - distance).clamp_min(0)
+
+    def progress_reward(self, info):
+        """0.5 R_orient (jar axis . world z) + 20 R_twist (the lid's turn this step, rad)."""
+        return self.orient_weight * info["jar_upright"] + self.twist_weight * self.lid_delta
