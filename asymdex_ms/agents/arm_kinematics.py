@@ -61,21 +61,27 @@ class ArmChain:
         as_tensor = lambda a: torch.tensor(np.asarray(a), dtype=torch.float32, device=device)  # noqa: E731
         self.origins, self.axes, self.tip = as_tensor(origins), as_tensor(axes), as_tensor(pending)
         self.lower, self.upper = as_tensor(lower), as_tensor(upper)
+        self._K = se3.skew(self.axes)  # (J, 3, 3) cross-product matrices of the joint axes
+        self._K2 = self._K @ self._K
+        self._eye = torch.eye(3, device=device)
 
     def forward(self, q: torch.Tensor):
         """Tip pose (p (N, 3), R (N, 3, 3)) in the root frame, and each joint's axis and origin there
         (N, J, 3) for the Jacobian."""
         n = len(q)
+        # every joint's rotation at once (Rodrigues): I + sin(q) K + (1 - cos(q)) K^2
+        s, c = q.sin()[..., None, None], q.cos()[..., None, None]
+        joint_R = self._eye + s * self._K + (1 - c) * self._K2
         R = torch.eye(3, device=q.device).expand(n, 3, 3)
         p = torch.zeros(n, 3, device=q.device)
         axes, points = [], []
         for i in range(len(self.joint_names)):
-            p = p + (R @ self.origins[i, :3, 3].unsqueeze(-1)).squeeze(-1)
+            p = p + R @ self.origins[i, :3, 3]
             R = R @ self.origins[i, :3, :3]
             axes.append(R @ self.axes[i])
             points.append(p)
-            R = R @ se3.quaternion_to_matrix(se3.axis_angle_to_quaternion(q[:, i : i + 1] * self.axes[i]))
-        p = p + (R @ self.tip[:3, 3].unsqueeze(-1)).squeeze(-1)
+            R = R @ joint_R[:, i]
+        p = p + R @ self.tip[:3, 3]
         return p, R @ self.tip[:3, :3], torch.stack(axes, 1), torch.stack(points, 1)
 
     def pose(self, q: torch.Tensor):
@@ -93,7 +99,10 @@ class ArmChain:
         q0 = q
         for _ in range(iters):
             p, R, axes, points = self.forward(q)
-            err = torch.cat([target_p - p, se3.rotation_vector(target_R @ R.transpose(1, 2))], -1)
+            # the rotation error's direction: sin(angle) * axis, from the skew part (no log map needed)
+            E = target_R @ R.transpose(1, 2)
+            spin = 0.5 * torch.stack([E[:, 2, 1] - E[:, 1, 2], E[:, 0, 2] - E[:, 2, 0], E[:, 1, 0] - E[:, 0, 1]], -1)
+            err = torch.cat([target_p - p, spin], -1)
             J = torch.cat([torch.linalg.cross(axes, p.unsqueeze(1) - points), axes], -1).transpose(1, 2)
             dq = J.transpose(1, 2) @ torch.linalg.solve(J @ J.transpose(1, 2) + damping**2 * eye, err.unsqueeze(-1))
             q = q + dq.squeeze(-1)

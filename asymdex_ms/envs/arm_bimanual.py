@@ -30,7 +30,7 @@ class ArmBimanualEnv(BimanualEnv):
     obs_joint_velocities = False
     obs_previous_action = False
     randomization_defaults = dict(observation_noise=True, action_noise=False, randomize_friction=False)
-    camera_look_at = ([1.3, -0.55, 1.25], [0.55, 0.0, 0.85])
+    camera_look_at = ([1.05, -0.45, 1.1], [0.6, 0.0, 0.86])
 
     def __init__(self, *args, facilitating_hand: str = "ability", **kwargs):
         if facilitating_hand not in FACILITATING_HANDS:

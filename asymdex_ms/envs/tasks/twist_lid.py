@@ -44,6 +44,7 @@ class TwistLidEnv(ArmBimanualEnv):
 
     robot_poses = (sapien.Pose(p=[1.138, -0.18, 0.70], q=[0.0, 0.0, 0.0, 1.0]), sapien.Pose(p=[0.0, -0.15, 0.6]))
     randomization_defaults = dict(observation_noise=True, action_noise=True, randomize_friction=True)
+    camera_look_at = ([0.6, -0.85, 1.2], [0.6, -0.25, 0.98])  # from the side: the arms face each other in x
     jar_radius, jar_half_height = 0.05, 0.04
     lid_radius, lid_half_height = 0.052, 0.01
     object_density = 400.0
