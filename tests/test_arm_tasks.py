@@ -114,7 +114,6 @@ def test_beans_are_counted_only_inside_the_facilitating_cup(env_factory):
 def _twist(env, torque, steps):
     """Apply a torque about the lid axis through a hook before every physics step."""
     u = env.unwrapped
-    joint = u.jar_articulation.active_joints[0]
     hook = u._before_simulation_step
 
     def push():
@@ -127,7 +126,6 @@ def _twist(env, torque, steps):
             _, _, _, _, info = env.step(torch.zeros(env.action_space.shape))
     finally:
         u._before_simulation_step = hook
-    assert joint is not None
     return info
 
 
@@ -162,6 +160,11 @@ def test_friction_is_drawn_per_episode(env_factory):
     assert not torch.allclose(drawn[0], drawn[1]) and not torch.allclose(drawn[1], drawn[2])
     env.reset(seed=0)
     assert torch.equal(u._friction.friction[0], drawn[0])  # seeded
+    state = u.get_state_dict()  # the friction is part of the state
+    env.reset(seed=1)
+    u.set_state_dict(state)
+    assert torch.equal(u._friction.friction[0], drawn[0])
+    assert u.lid._objs[0].get_collision_shapes()[0].physical_material.static_friction == pytest.approx(drawn[0][0].item())
 
 
 def test_observation_noise_has_the_papers_scale(env_factory):
@@ -169,15 +172,20 @@ def test_observation_noise_has_the_papers_scale(env_factory):
                       randomize_friction=False)  # fmt: skip
     obs, _ = env.reset(seed=0)
     u = env.unwrapped
-    joints, position = [], []
+    joints, position, hand, turn = [], [], [], []
     for _ in range(40):
         truth = {name: observe() for name, observe in u.observation_components().items()}
         obs = u.get_obs()
         joints.append(obs["dominant_qpos"] - truth["dominant_qpos"])
         position.append(obs["dominant_object_in_P_f"][:, :3] - truth["dominant_object_in_P_f"][:, :3])
+        hand.append(obs["dominant_base_in_P_f"][:, :3] - truth["dominant_base_in_P_f"][:, :3])
+        turn.append(se3.rotation_error(obs["dominant_base_in_P_f"][:, 3:], truth["dominant_base_in_P_f"][:, 3:]))
         env.step(torch.zeros(env.action_space.shape))
     assert torch.cat(joints).std().item() == pytest.approx(OBSERVATION_NOISE["hand_joints"], rel=0.15)
     assert torch.cat(position).std().item() == pytest.approx(OBSERVATION_NOISE["object_position"], rel=0.25)
+    assert torch.cat(hand).std().item() == pytest.approx(OBSERVATION_NOISE["hand_position"], rel=0.25)
+    # N(0, 0.05) on each quaternion component turns the pose by ~0.1 rad on average
+    assert 0.05 < torch.cat(turn).norm(dim=-1).mean().item() < 0.2
     clean = env_factory("BlockInCupArm-v1", obs_mode="state_dict", **NO_RANDOMIZATION)
     obs, _ = clean.reset(seed=0)
     assert torch.equal(obs["dominant_qpos"], clean.unwrapped.observation_components()["dominant_qpos"]())
@@ -191,3 +199,4 @@ def test_action_noise_moves_the_targets(env_factory):
     env.step(torch.zeros(env.action_space.shape))
     change = (u._finger_target["dominant"] - before).abs()
     assert change.max() > 0.001  # a zero action still moved the targets: N(0, 0.1) x 0.1 rad
+    assert torch.equal(u._prev_action, torch.zeros_like(u._prev_action))  # the policy's action, not the noise

@@ -89,14 +89,13 @@ class ArmChain:
         p, R, _, _ = self.forward(q)
         return p, se3.axis_angle_to_quaternion(se3.rotation_vector(R))
 
-    def solve(self, q, target_p, target_R, iters: int = 3, damping: float = 0.05, max_step=None):
+    def solve(self, q, target_p, target_R, iters: int, damping: float = 0.05):
         """Joint values near ``q`` that bring the tip towards (target_p, target_R) (root frame), by damped
-        least squares, clamped to the joint limits and, if given, to ``max_step`` (rad) of change in all.
+        least squares, clamped to the joint limits.
 
         Returns the joint values and the remaining position (m) and rotation (rad) errors.
         """
         eye = torch.eye(6, device=q.device)
-        q0 = q
         for _ in range(iters):
             p, R, axes, points = self.forward(q)
             # the rotation error's direction: sin(angle) * axis, from the skew part (no log map needed)
@@ -106,8 +105,6 @@ class ArmChain:
             J = torch.cat([torch.linalg.cross(axes, p.unsqueeze(1) - points), axes], -1).transpose(1, 2)
             dq = J.transpose(1, 2) @ torch.linalg.solve(J @ J.transpose(1, 2) + damping**2 * eye, err.unsqueeze(-1))
             q = q + dq.squeeze(-1)
-            if max_step is not None:
-                q = q0 + (q - q0).clamp(-max_step, max_step)
             q = torch.maximum(torch.minimum(q, self.upper), self.lower)
         p, R, _, _ = self.forward(q)
         return q, torch.linalg.norm(target_p - p, dim=-1), se3.rotation_vector(target_R @ R.transpose(1, 2)).norm(dim=-1)

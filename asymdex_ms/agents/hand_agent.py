@@ -63,11 +63,15 @@ class HandAgent(BaseAgent):
     finger_material = dict(static_friction=2.0, dynamic_friction=1.5, restitution=0.0)
 
     @property
+    def _controlling(self) -> list:
+        """The joints that coupled joints follow, each once."""
+        return list(dict.fromkeys(joint for joint, _, _ in self.coupled.values()))
+
+    @property
     def action_joint_names(self) -> list:
         """The actuated hand joints in controller order: uncoupled ones, then the controlling joints of the
         coupled ones. `controller_action` takes finger targets in this order."""
-        controlling = list(dict.fromkeys(joint for joint, _, _ in self.coupled.values()))
-        return [j for j in self.actuated_joint_names if j not in controlling] + controlling
+        return [j for j in self.actuated_joint_names if j not in self._controlling] + self._controlling
 
     @property
     def urdf_config(self):
@@ -82,7 +86,7 @@ class HandAgent(BaseAgent):
 
     @property
     def _controller_configs(self):
-        controlling = list(dict.fromkeys(joint for joint, _, _ in self.coupled.values()))
+        controlling = self._controlling
         fingers = [j for j in self.actuated_joint_names if j not in controlling]
         controllers = dict(root=self._pd_config(self.root_joint_names), fingers=self._pd_config(fingers))
         if self.coupled:
@@ -149,8 +153,8 @@ class HandAgent(BaseAgent):
     def track_base(self, root_target, base_p, base_q) -> tuple:
         """Root joint targets near ``root_target`` that move the hand base to (base_p, base_q) (world).
 
-        Returns (root targets, base p, base q, unreachable): where the target cannot be reached this step, the
-        base target is replaced by what the new root targets reach, and ``unreachable`` is True."""
+        Returns (root targets, base p, base q, unreachable): where the target cannot be reached, the base
+        target is replaced by the closest pose the root can reach, and ``unreachable`` is True."""
         raise NotImplementedError
 
     def controller_action(self, root_target, finger_targets) -> torch.Tensor:

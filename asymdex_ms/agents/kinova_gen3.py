@@ -38,7 +38,6 @@ class KinovaGen3Hand(HandAgent):
     root_joint_names = ARM_JOINTS
     base_link_name: str
     ik_iterations = 5
-    control_freq = 60  # Hz: the tasks' control rate, which turns velocity limits into per-step caps
 
     # PD gains (stiffness N m/rad, damping N m s/rad, force limit N m). The arm moves ~7 kg; joint 1 sees up to
     # ~1 kg m^2, the wrist joints ~0.05: stiff, about critically damped drives within Kinova's torque limits.
@@ -61,7 +60,7 @@ class KinovaGen3Hand(HandAgent):
         self.chain = ArmChain(self.urdf_path, self.base_link_name, device=self.device)
         assert self.chain.joint_names == ARM_JOINTS
         velocity = torch.tensor([float(ACTUATOR_LIMITS[j][1]) for j in ARM_JOINTS], device=self.device)
-        self.max_step = velocity / self.control_freq
+        self.max_step = velocity / self._control_freq  # rad per control step
 
     def _root_frame(self):
         root = self.robot.pose

@@ -2,8 +2,8 @@
 Ability (or Allegro) hand, as in the paper's real-world set-up (Sec. 5.2, Appendix D).
 
 What differs from the Shadow tasks lives here once:
-- the robots stand on fixed roots, side by side and facing +x: the dominant arm at y = +0.15, the
-  facilitating arm at y = -0.15, both 0.6 m above the ground;
+- the robots stand on fixed roots 0.6 m above the ground; by default side by side and facing +x, the
+  dominant arm at y = +0.15 and the facilitating arm at y = -0.15 (tasks set their own ``robot_poses``);
 - episodes start from arm joint angles (``ArmStart``, the paper's defaults and ranges), not base poses;
 - the observation holds hand joint positions and poses only (no velocities, no previous action), which
   gives Appendix D's dimensions: with ``facilitating_hand="allegro"`` obs 60 / 44 / 53 / 30 and action

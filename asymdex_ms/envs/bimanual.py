@@ -1,8 +1,9 @@
 """The shared base of every AsymDex task: two hands with roles, the frame P_f, the four spaces.
 
-A task subclass states only what is particular to it: its objects (``_load_scene``), where the hand
-bases start (``hand_starts``), the grasps that hold the objects at reset (``grasp_seeds``),
-``evaluate`` and the reward. Everything else lives here once:
+A task subclass states only what is particular to it: its objects (``_load_objects``, which the base's
+``_load_scene`` calls between the ground and the per-env friction materials), where the hand bases start
+(``hand_starts``), the grasps that hold the objects at reset (``grasp_seeds``), ``evaluate`` and the
+reward. Everything else lives here once:
 
 - roles: ``self.dominant`` / ``self.facilitating`` (the agents) and ``self.dominant_object`` /
   ``self.facilitating_object`` (the actors); the pose of ``facilitating_object`` is the frame P_f.
@@ -148,10 +149,17 @@ class BimanualEnv(BaseEnv):
         )
 
     def _load_scene(self, options: dict):
-        """Subclasses call this first, then build their objects."""
         self.ground = build_ground(self.scene)
         self._allocate_targets()
         self.grasps = load_grasps(self.grasp_name, self.grasp_seeds, self._open_qpos)
+        self._load_objects(options)
+        if self.randomize_friction:  # before the GPU sim is set up, which fixes each shape's material
+            hands = [link for role in ROLES for link in self._role(role).robot.links]
+            self._friction = FrictionRandomization(dict(object=self.object_bodies(), hand=hands), self.num_envs, self.device)
+
+    def _load_objects(self, options: dict):
+        """Build the task's objects and set ``dominant_object`` / ``facilitating_object``."""
+        raise NotImplementedError
 
     # ------------------------------------------------------------------ episodes
     def _initialize_episode(self, env_idx: torch.Tensor, options: dict):
@@ -219,10 +227,12 @@ class BimanualEnv(BaseEnv):
             )
         if torch.isnan(action).any():
             raise ValueError("action contains NaN")
-        if self.action_noise:
-            action = action + ACTION_NOISE * torch.randn(action.shape, generator=self.noise_generator, device=self.device)
         action = action.clamp(-1.0, 1.0)
-        parts = spaces.split_action(action, self._action_sizes)
+        executed = action  # the policy's action; with action noise, a noisy copy is executed
+        if self.action_noise:
+            noise = ACTION_NOISE * torch.randn(action.shape, generator=self.noise_generator, device=self.device)
+            executed = (action + noise).clamp(-1.0, 1.0)
+        parts = spaces.split_action(executed, self._action_sizes)
         for role in ROLES:
             if f"{role}_fingers" in parts:
                 low, high = self._finger_limits[role]
@@ -253,11 +263,16 @@ class BimanualEnv(BaseEnv):
             agent_action[uid] = agent.controller_action(root, self._finger_target[role])
         super()._step_action(agent_action)
         self._prev_action = action
+        self._after_control_step_state()
         return action
+
+    def _after_control_step_state(self):
+        """Update a task's per-episode buffers from the simulated state after each control step (here, not in
+        ``_after_control_step``, the GPU sim's state has been fetched)."""
 
     def reset(self, seed=None, options=None):
         if seed is not None:  # seeded resets replay the noise too
-            self._noise_seed = int(seed if isinstance(seed, int) else seed[0])
+            self._noise_seed = int(np.atleast_1d(seed)[0])
             self._noise_generator = None
         return super().reset(seed=seed, options=options)
 
@@ -274,6 +289,7 @@ class BimanualEnv(BaseEnv):
 
     def get_info(self):
         info = super().get_info()
+        # how many of the two hands got a base target they could not reach in the last control step
         info["unreachable_base_targets"] = sum(self._unreachable[role].int() for role in ROLES)
         return info
 
@@ -332,9 +348,6 @@ class BimanualEnv(BaseEnv):
         super()._after_reconfigure(options)
         components = self.observation_components()
         self._observers = {name: components[name] for name in self._observed}
-        if self.randomize_friction:
-            hands = [link for role in ROLES for link in self._role(role).robot.links]
-            self._friction = FrictionRandomization(dict(object=self.object_bodies(), hand=hands), self.num_envs, self.device)
 
     def _get_obs_extra(self, info: dict):
         obs = {name: observe() for name, observe in self._observers.items()}
@@ -355,8 +368,11 @@ class BimanualEnv(BaseEnv):
             **{f"{r}_base_target": torch.cat(self._base_target[r], dim=-1).clone() for r in ROLES},
             **{f"{r}_base_joint_target": self._base_joint_target[r].clone() for r in ROLES},
             **{f"{r}_finger_target": self._finger_target[r].clone() for r in ROLES},
+            **{f"{r}_unreachable": self._unreachable[r].clone() for r in ROLES},
             **{name: getattr(self, name).clone() for name in self.episode_buffers},
         )
+        if self.randomize_friction:
+            state["task"]["friction"] = self._friction.friction.clone()
         return state
 
     def set_state_dict(self, state: dict, env_idx: torch.Tensor = None):
@@ -372,8 +388,12 @@ class BimanualEnv(BaseEnv):
             self._base_target[r][1][idx] = target[:, 3:]
             self._finger_target[r][idx] = task[f"{r}_finger_target"].to(self.device)
             self._base_joint_target[r][idx] = task[f"{r}_base_joint_target"].to(self.device)
+            self._unreachable[r][idx] = task[f"{r}_unreachable"].to(self.device)
         for name in self.episode_buffers:
             getattr(self, name)[idx] = task[name].to(self.device)
+        if self.randomize_friction and "friction" in task:
+            env_idx = torch.arange(self.num_envs, device=self.device) if env_idx is None else env_idx
+            self._friction.apply(env_idx, task["friction"].to(self.device))
 
     # ------------------------------------------------------------------ reward
     def hand_distance_reward(self, info: dict) -> torch.Tensor:

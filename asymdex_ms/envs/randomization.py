@@ -1,9 +1,10 @@
 """Domain randomization of the paper's table (Appendix D): friction per episode, observation and action noise.
 
-- Friction: every parallel env gets its own PhysX material for its objects and one for its hands, made
-  once when the scene is built; each episode draws both friction coefficients (static = dynamic) from
-  ``friction_range`` and writes them into those materials. Rebuilding the scene is never needed, so this
-  also suits the GPU sim, where the scene cannot change after it is set up.
+- Friction: every parallel env gets its own PhysX material for its objects and one for its hands, assigned
+  to their shapes while the scene is loaded (before the GPU sim is set up, after which shapes keep their
+  materials); each episode draws both friction coefficients (static = dynamic) from ``FRICTION_RANGE``
+  and writes them into those materials. The hands' material replaces their usual high-friction finger
+  material (2.0 / 1.5). Rebuilding the scene is never needed.
 - Observation noise is added per component kind (see ``OBSERVATION_NOISE``); action noise to the policy's
   action before it is clipped to [-1, 1]. Both draw from a torch generator on the sim device, seeded by
   ``reset(seed=...)``, so seeded episodes replay exactly.
@@ -73,8 +74,12 @@ class FrictionRandomization:
 
     def sample(self, env_idx: torch.Tensor, generator: torch.Generator):
         low, high = FRICTION_RANGE
-        mu = low + (high - low) * torch.rand(len(env_idx), len(self.groups), generator=generator, device=env_idx.device)
-        self.friction[env_idx] = mu
+        draw = torch.rand(len(env_idx), len(self.groups), generator=generator, device=self.friction.device)
+        self.apply(env_idx, low + (high - low) * draw)
+
+    def apply(self, env_idx: torch.Tensor, mu: torch.Tensor):
+        """Set the friction coefficients (len(env_idx), 2) of these envs (a new episode, or a restored state)."""
+        self.friction[env_idx] = mu.to(self.friction.device)
         # Materials are host objects, one per env: a reset sets the few that it draws.
         for env, values in zip(env_idx.tolist(), mu.tolist()):
             for group, value in zip(self.groups, values):

@@ -70,8 +70,7 @@ class BlockInCupEnv(BimanualEnv):
         ),
     )
 
-    def _load_scene(self, options: dict):
-        super()._load_scene(options)
+    def _load_objects(self, options: dict):
         self.cup = mesh_actor(
             self.scene, self.cup_paths(), "cup", [0.2, 0.45, 0.85, 1], self.object_density, sapien.Pose(p=[0.55, 0.45, 0.8])
         )

@@ -73,8 +73,7 @@ class BottleCapEnv(BimanualEnv):
         ),
     )
 
-    def _load_scene(self, options: dict):
-        super()._load_scene(options)
+    def _load_objects(self, options: dict):
         glass = sapien.render.RenderMaterial(base_color=[0.3, 0.7, 0.5, 1])
         red = sapien.render.RenderMaterial(base_color=[0.85, 0.15, 0.1, 1])
         builder = self.scene.create_articulation_builder()

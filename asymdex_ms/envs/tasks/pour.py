@@ -4,6 +4,7 @@ import torch
 
 from mani_skill.utils.building import actors
 from mani_skill.utils.registration import register_env
+from mani_skill.utils.structs.actor import Actor
 from mani_skill.utils.structs.pose import Pose
 
 from asymdex_ms.assets import objects
@@ -85,8 +86,7 @@ class PourEnv(ArmBimanualEnv):
         )
         return dict(dominant=dominant, facilitating=cup_on_palm(self.facilitating_hand, self.cup_dims["facilitating"]["height"]))
 
-    def _load_scene(self, options: dict):
-        super()._load_scene(options)
+    def _load_objects(self, options: dict):
         paths = self.cup_paths()
         self.cup_d = mesh_actor(self.scene, paths["dominant"], "cup_d", [0.9, 0.6, 0.1, 1], self.object_density,
                                 sapien.Pose(p=[0.6, 0.2, 0.9]))
@@ -99,6 +99,8 @@ class PourEnv(ArmBimanualEnv):
         ]
         for bean in self.beans:
             bean.set_mass(self.bean_density * 4 / 3 * np.pi * self.bean_radius**3)
+        # one view of all beans: poses (B * N, 7), bean-major
+        self.bean_view = Actor.merge(self.beans, "beans")
         self.dominant_object, self.facilitating_object = self.cup_d, self.cup_f
 
     def bean_slots(self) -> torch.Tensor:
@@ -109,12 +111,14 @@ class PourEnv(ArmBimanualEnv):
         return torch.tensor([(x, y, floor + k * gap) for k in range(self.bean_layers) for x, y in grid])
 
     def _place_contents(self, env_idx: torch.Tensor):
+        b, slots = len(env_idx), self.bean_slots().to(self.device)
         cup = self.cup_d.pose
         p, q = cup.p[env_idx], cup.q[env_idx]
-        for bean, slot in zip(self.beans, self.bean_slots().to(self.device)):
-            bean.set_pose(Pose.create_from_pq(p + se3.quaternion_apply(q, slot.expand(len(env_idx), -1))))
-            bean.set_linear_velocity(torch.zeros(len(env_idx), 3, device=self.device))
-            bean.set_angular_velocity(torch.zeros(len(env_idx), 3, device=self.device))
+        # bean-major, like the merged view: bean k of env j at k * b + j
+        beans = p.repeat(len(slots), 1) + se3.quaternion_apply(q.repeat(len(slots), 1), slots.repeat_interleave(b, 0))
+        self.bean_view.set_pose(Pose.create_from_pq(beans))
+        self.bean_view.set_linear_velocity(torch.zeros(len(beans), 3, device=self.device))
+        self.bean_view.set_angular_velocity(torch.zeros(len(beans), 3, device=self.device))
 
     def rims(self):
         """World centres of the two cups' mouths."""
@@ -123,14 +127,11 @@ class PourEnv(ArmBimanualEnv):
 
     def beans_in_facilitating_cup(self) -> torch.Tensor:
         d = self.cup_dims["facilitating"]
+        beans = self.bean_view.pose.p.view(len(self.beans), self.num_envs, 3)
         inv_p, inv_q = se3.pose_inv(self.cup_f.pose.p, self.cup_f.pose.q)
-        count = torch.zeros(self.num_envs, dtype=torch.int32, device=self.device)
-        for bean in self.beans:
-            local = inv_p + se3.quaternion_apply(inv_q, bean.pose.p)
-            inside = (local[:, :2].norm(dim=-1) < d["inner_radius"]) & (local[:, 2] > -d["height"] / 2) & (
-                local[:, 2] < d["height"] / 2)
-            count += inside.int()
-        return count
+        local = inv_p + se3.quaternion_apply(inv_q.repeat(len(self.beans), 1), beans.reshape(-1, 3)).view_as(beans)
+        inside = (local[..., :2].norm(dim=-1) < d["inner_radius"]) & (local[..., 2].abs() < d["height"] / 2)
+        return inside.sum(0).int()
 
     def evaluate(self):
         rim_d, rim_f = self.rims()

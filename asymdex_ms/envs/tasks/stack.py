@@ -68,8 +68,7 @@ class StackEnv(BimanualEnv):
         facilitating=BlockInCupEnv.grasp_seeds["facilitating"],
     )
 
-    def _load_scene(self, options: dict):
-        super()._load_scene(options)
+    def _load_objects(self, options: dict):
         paths = self.cup_paths()
         self.cup_f = mesh_actor(
             self.scene, paths["facilitating"], "cup_f", [0.2, 0.45, 0.85, 1], self.object_density, sapien.Pose([0.55, 0.45, 0.8])

@@ -61,8 +61,7 @@ class SwitchEnv(BimanualEnv):
     )
     grasp_seeds = dict(facilitating=BottleCapEnv.grasp_seeds["facilitating"])
 
-    def _load_scene(self, options: dict):
-        super()._load_scene(options)
+    def _load_objects(self, options: dict):
         builder = self.scene.create_articulation_builder()
         builder.initial_pose = sapien.Pose(p=[0.75, 0.15, 0.5])
         body = builder.create_link_builder()

@@ -38,8 +38,8 @@ class TwistLidEnv(ArmBimanualEnv):
 
     Objects: an articulated jar, body 0.10 m diameter and 0.08 m tall (0.25 kg), lid 0.104 m diameter and
     0.02 m tall (68 g) on a revolute joint about the jar axis, with a little viscous resistance
-    (``lid_damping``). Arms: the dominant arm faces the facilitating one from across the jar (the paper's
-    default angles then put the dominant palm 4 cm above the lid).
+    (``lid_damping``). Arms: the dominant arm faces the facilitating one from across the jar; the paper's
+    default angles then hold the open dominant hand about 0.1 m above the lid.
     """
 
     robot_poses = (sapien.Pose(p=[1.138, -0.18, 0.70], q=[0.0, 0.0, 0.0, 1.0]), sapien.Pose(p=[0.0, -0.15, 0.6]))
@@ -53,7 +53,8 @@ class TwistLidEnv(ArmBimanualEnv):
     # R = R_finger + 0.5 R_orient + 20 R_twist + 10 R_hand_dist_penalty - 0.005 |a|^2 + 10 success (see below)
     reward_weights = (1.0, 1.0, 0.005, 10.0)
     orient_weight, twist_weight, penalty_weight = 0.5, 20.0, 10.0
-    progress_bound = orient_weight  # R_twist per step is small next to it
+    max_twist_reward = 0.1  # rad per step (6 rad/s) counted in R_twist at most, so the reward stays bounded
+    progress_bound = orient_weight + twist_weight * max_twist_reward
     episode_buffers = ("lid_turned", "lid_delta", "_lid_previous")
     hand_starts = dict(
         dominant=ArmStart(
@@ -75,8 +76,7 @@ class TwistLidEnv(ArmBimanualEnv):
             close = {f"joint_{i}.0": 1.2 for i in (1, 5, 9)} | {"joint_12.0": 0.3}
         return dict(facilitating=GraspSeed(object_in_base=pose, close=close))
 
-    def _load_scene(self, options: dict):
-        super()._load_scene(options)
+    def _load_objects(self, options: dict):
         glass = sapien.render.RenderMaterial(base_color=[0.75, 0.8, 0.7, 1])
         red = sapien.render.RenderMaterial(base_color=[0.85, 0.15, 0.1, 1])
         white = sapien.render.RenderMaterial(base_color=[0.95, 0.95, 0.95, 1])
@@ -119,7 +119,7 @@ class TwistLidEnv(ArmBimanualEnv):
         self.lid_delta[env_idx] = 0.0
         self._lid_previous[env_idx] = 0.0
 
-    def _after_control_step(self):
+    def _after_control_step_state(self):
         # The joint reading may wrap at +-pi; a lid turns far less than pi in one control step.
         angle = self.jar_articulation.get_qpos()[:, 0]
         self.lid_delta = torch.remainder(angle - self._lid_previous + np.pi, 2 * np.pi) - np.pi
@@ -137,7 +137,7 @@ class TwistLidEnv(ArmBimanualEnv):
 
     def finger_reward(self) -> torch.Tensor:
         """The finger contact reward: mean over the dominant fingertips of exp(-d / 1 cm), d the tip's
-        distance to the lid's side surface; ~1 for a tip touching the lid."""
+        distance to the lid (0 on or inside its cylinder); ~1 for a tip touching the lid."""
         lid = self.lid.pose
         inv_p, inv_q = se3.pose_inv(lid.p, lid.q)
         rewards = []
@@ -155,5 +155,6 @@ class TwistLidEnv(ArmBimanualEnv):
         return self.finger_reward() - self.penalty_weight * (0.1 - distance).clamp_min(0)
 
     def progress_reward(self, info):
-        """0.5 R_orient (jar axis . world z) + 20 R_twist (the lid's turn this step, rad)."""
-        return self.orient_weight * info["jar_upright"] + self.twist_weight * self.lid_delta
+        """0.5 R_orient (jar axis . world z) + 20 R_twist (the lid's turn this step, rad, within +-0.1)."""
+        twist = self.lid_delta.clamp(-self.max_twist_reward, self.max_twist_reward)
+        return self.orient_weight * info["jar_upright"] + self.twist_weight * twist
