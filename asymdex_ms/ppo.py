@@ -417,7 +417,7 @@ def train(args: Args) -> Path:
         checkpoint(with_env_state=not interrupted)
         writer.close()
         csv_file.close()
-        envs.close()
+        envs.close(terminate=interrupted)
         signal.signal(signal.SIGINT, signal.default_int_handler)
     return run_dir
 

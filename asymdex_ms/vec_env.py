@@ -162,5 +162,10 @@ class Envs:
         self.envs.set_attr("env_state", list(state))
         return self._t(np.stack(self.envs.get_attr("restored_obs"))).view(self.num_envs, -1)
 
-    def close(self):
-        self.envs.close()
+    def close(self, terminate: bool = False):
+        """``terminate``: stop CPU workers without waiting for a pending step. A Ctrl-C can land while the
+        results are being read, and waiting for them again would then hang."""
+        if self.gpu:
+            self.envs.close()
+        else:
+            self.envs.close(terminate=terminate)
