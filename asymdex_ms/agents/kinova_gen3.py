@@ -71,7 +71,7 @@ class KinovaGen3Hand(HandAgent):
         return se3.pose_mul(*self._root_frame(), *self.chain.pose(arm_q))
 
     def root_qpos_for_start(self, start):
-        arm_q = start.to(self.device).expand(len(start), -1).clone()
+        arm_q = start.to(self.device).clone()
         return (arm_q, *self.base_pose(arm_q))
 
     def track_base(self, root_target, base_p, base_q):

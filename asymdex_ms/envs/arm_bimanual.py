@@ -16,6 +16,7 @@ What differs from the Shadow tasks lives here once:
 import sapien
 
 from asymdex_ms.envs.bimanual import BimanualEnv
+from asymdex_ms.envs.grasps import GraspSeed
 
 FACILITATING_HANDS = {"ability": "kinova_gen3_ability", "allegro": "kinova_gen3_allegro_left"}
 DOMINANT_ARM = "kinova_gen3_allegro"
@@ -44,3 +45,16 @@ class ArmBimanualEnv(BimanualEnv):
     def grasp_name(self) -> str:
         name = super().grasp_name
         return name if self.facilitating_hand == "ability" else f"{name}_{self.facilitating_hand}"
+
+
+def standing_on_palm(facilitating_hand: str, height: float, finger_curl=0.9, thumb_flex=0.8, offset_y=0.0) -> GraspSeed:
+    """The facilitating hand's grasp of an object (a cup, a jar) of this height standing on its palm, upright at
+    the default joint angles: its axis along the palm normal (the hand's +x), the fingers curled up its side.
+    ``finger_curl``, ``thumb_flex`` (rad) and ``offset_y`` (m, across the palm) tune the Ability hand's grasp."""
+    if facilitating_hand == "ability":
+        pose = [0.03 + height / 2, offset_y, 0.06, 0.7071068, 0.0, 0.7071068, 0.0]
+        close = dict(thumb_q1=-0.3, thumb_q2=thumb_flex, **{f"{f}_q1": finger_curl for f in ("index", "middle", "ring", "pinky")})
+    else:
+        pose = [0.015 + height / 2, 0.0, 0.07, 0.7071068, 0.0, 0.7071068, 0.0]
+        close = {f"joint_{i}.0": 1.2 for i in (1, 5, 9)} | {"joint_12.0": 0.3}
+    return GraspSeed(object_in_base=pose, close=close)

@@ -36,7 +36,7 @@ from mani_skill.utils.structs.pose import Pose
 from mani_skill.utils.structs.types import GPUMemoryConfig, SimConfig
 
 from asymdex_ms.envs import se3, spaces
-from asymdex_ms.envs.randomization import ACTION_NOISE, FrictionRandomization, noisy_observation
+from asymdex_ms.envs.randomization import ACTION_NOISE, FrictionRandomization, component_kind, noisy_observation
 from asymdex_ms.envs.grasps import load_grasps
 from asymdex_ms.envs.relative_control import relative_pose, split_relative_command
 
@@ -348,11 +348,12 @@ class BimanualEnv(BaseEnv):
         super()._after_reconfigure(options)
         components = self.observation_components()
         self._observers = {name: components[name] for name in self._observed}
+        self._noise_kinds = {name: component_kind(name) for name in self._observed}
 
     def _get_obs_extra(self, info: dict):
         obs = {name: observe() for name, observe in self._observers.items()}
         if self.observation_noise:
-            obs = {name: noisy_observation(name, value, self.noise_generator) for name, value in obs.items()}
+            obs = {name: noisy_observation(self._noise_kinds[name], value, self.noise_generator) for name, value in obs.items()}
         if self.obs_previous_action:
             obs["prev_action"] = self._prev_action.clone()
         return obs

@@ -32,9 +32,8 @@ def component_kind(name: str) -> str | None:
     return None
 
 
-def noisy_observation(name: str, value: torch.Tensor, generator: torch.Generator) -> torch.Tensor:
-    """``value`` with the paper's observation noise for the component ``name``."""
-    kind = component_kind(name)
+def noisy_observation(kind: str | None, value: torch.Tensor, generator: torch.Generator) -> torch.Tensor:
+    """``value`` with the paper's observation noise for a component of this kind (``component_kind``)."""
     noise = lambda std, like: std * torch.randn(like.shape, generator=generator, device=like.device)  # noqa: E731
     if kind == "joints":
         return value + noise(OBSERVATION_NOISE["hand_joints"], value)

@@ -2,24 +2,12 @@ import numpy as np
 
 from mani_skill.utils.registration import register_env
 
-from asymdex_ms.envs.arm_bimanual import ArmBimanualEnv
+from asymdex_ms.envs.arm_bimanual import ArmBimanualEnv, standing_on_palm
 from asymdex_ms.envs.bimanual import ArmStart
 from asymdex_ms.envs.grasps import GraspSeed
 from asymdex_ms.envs.tasks.block_in_cup import BlockInCupEnv
 
 HALF_PI = np.pi / 2
-
-
-def cup_on_palm(facilitating_hand: str, height: float) -> GraspSeed:
-    """The facilitating hand's grasp of an open cup standing on its palm (mouth up at the default joint
-    angles): the cup axis along the palm normal (the hand's +x), the fingers curled up its side."""
-    if facilitating_hand == "ability":
-        pose = [0.03 + height / 2, 0.0, 0.06, 0.7071068, 0.0, 0.7071068, 0.0]
-        close = dict(thumb_q1=-0.3, thumb_q2=0.8, index_q1=0.9, middle_q1=0.9, ring_q1=0.9, pinky_q1=0.9)
-    else:
-        pose = [0.015 + height / 2, 0.0, 0.07, 0.7071068, 0.0, 0.7071068, 0.0]
-        close = {f"joint_{i}.0": 1.2 for i in (1, 5, 9)} | {"joint_12.0": 0.3}
-    return GraspSeed(object_in_base=pose, close=close)
 
 
 @register_env("BlockInCupArm-v1", max_episode_steps=150)
@@ -71,4 +59,4 @@ class BlockInCupArmEnv(ArmBimanualEnv, BlockInCupEnv):
             close={f"joint_{f + k}.0": angle for f in (0, 4, 8) for k, angle in ((1, 0.7), (2, 1.4), (3, 1.2))}
             | {"joint_12.0": 1.39, "joint_13.0": 0.6, "joint_14.0": 1.0, "joint_15.0": 0.8},
         )
-        return dict(dominant=dominant, facilitating=cup_on_palm(self.facilitating_hand, self.cup_dims["height"]))
+        return dict(dominant=dominant, facilitating=standing_on_palm(self.facilitating_hand, self.cup_dims["height"]))

@@ -9,11 +9,11 @@ from mani_skill.utils.structs.pose import Pose
 
 from asymdex_ms.assets import objects
 from asymdex_ms.envs import se3
-from asymdex_ms.envs.arm_bimanual import ArmBimanualEnv
+from asymdex_ms.envs.arm_bimanual import ArmBimanualEnv, standing_on_palm
 from asymdex_ms.envs.bimanual import ArmStart, world_point
 from asymdex_ms.envs.building import mesh_actor
 from asymdex_ms.envs.grasps import GraspSeed
-from asymdex_ms.envs.tasks.block_in_cup_arm import BlockInCupArmEnv, cup_on_palm
+from asymdex_ms.envs.tasks.block_in_cup_arm import BlockInCupArmEnv
 
 HALF_PI = np.pi / 2
 
@@ -84,7 +84,7 @@ class PourEnv(ArmBimanualEnv):
             close={f"joint_{f + k}.0": angle for f in (0, 4, 8) for k, angle in ((1, 0.3), (2, 1.7), (3, 1.7))}
             | {"joint_12.0": 0.3, "joint_13.0": 0.6, "joint_14.0": 1.0, "joint_15.0": 0.8},
         )
-        return dict(dominant=dominant, facilitating=cup_on_palm(self.facilitating_hand, self.cup_dims["facilitating"]["height"]))
+        return dict(dominant=dominant, facilitating=standing_on_palm(self.facilitating_hand, self.cup_dims["facilitating"]["height"]))
 
     def _load_objects(self, options: dict):
         paths = self.cup_paths()

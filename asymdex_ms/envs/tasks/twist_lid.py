@@ -5,9 +5,8 @@ import torch
 from mani_skill.utils.registration import register_env
 
 from asymdex_ms.envs import se3
-from asymdex_ms.envs.arm_bimanual import ArmBimanualEnv
+from asymdex_ms.envs.arm_bimanual import ArmBimanualEnv, standing_on_palm
 from asymdex_ms.envs.bimanual import ArmStart
-from asymdex_ms.envs.grasps import GraspSeed
 
 HALF_PI = np.pi / 2
 # Cylinders in SAPIEN run along x; this pose turns them along the jar's z axis.
@@ -67,14 +66,9 @@ class TwistLidEnv(ArmBimanualEnv):
 
     @property
     def grasp_seeds(self):
-        # the jar standing on the palm (the hand's +x), its axis along the palm normal, the fingers around it
-        if self.facilitating_hand == "ability":
-            pose = [0.03 + self.jar_half_height, 0.01, 0.06, 0.7071068, 0.0, 0.7071068, 0.0]
-            close = dict(thumb_q1=-0.3, thumb_q2=1.0, index_q1=1.2, middle_q1=1.2, ring_q1=1.2, pinky_q1=1.2)
-        else:
-            pose = [0.015 + self.jar_half_height, 0.0, 0.07, 0.7071068, 0.0, 0.7071068, 0.0]
-            close = {f"joint_{i}.0": 1.2 for i in (1, 5, 9)} | {"joint_12.0": 0.3}
-        return dict(facilitating=GraspSeed(object_in_base=pose, close=close))
+        # the jar standing on the palm; the Ability fingers curl further round it than round a cup
+        jar = standing_on_palm(self.facilitating_hand, 2 * self.jar_half_height, finger_curl=1.2, thumb_flex=1.0, offset_y=0.01)
+        return dict(facilitating=jar)
 
     def _load_objects(self, options: dict):
         glass = sapien.render.RenderMaterial(base_color=[0.75, 0.8, 0.7, 1])
