@@ -26,6 +26,7 @@ class ArmBimanualEnv(BimanualEnv):
     """Base class of the arm tasks; see the module docstring."""
 
     SUPPORTED_ROBOTS = [(DOMINANT_ARM, uid) for uid in FACILITATING_HANDS.values()]
+    table_starts: dict = {}  # the tabletop start (Sec. 4.4) is the Shadow tasks'
     robot_poses = (sapien.Pose(p=[0.0, 0.15, 0.6]), sapien.Pose(p=[0.0, -0.15, 0.6]))
     base_rotation_scale = 0.02  # rad per unit action and step
     obs_joint_velocities = False

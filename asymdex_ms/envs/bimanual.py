@@ -9,7 +9,8 @@ reward. Everything else lives here once:
   ``self.facilitating_object`` (the actors); the pose of ``facilitating_object`` is the frame P_f.
 - the ``space`` kwarg (sym / asym / rel / asymdex) sets the flat Box action and the observation.
 - actions change persistent targets: finger joint targets and hand base pose targets. Base
-  targets are changed in the world (sym, asym) or through the relative controller (Eq. 1).
+  targets are changed in the world (sym, asym) or through the relative controller (Eq. 1). In the
+  grasp phase the action is the grasping hands' finger targets themselves, each joint's range on [-1, 1].
 - held objects start in the hands in a grasp that holds by contact and friction alone. A role
   without a grasp seed starts with an open hand (e.g. the dominant hand that must reach a cap).
 - an object may be an actor or a link of an articulated object (a bottle and its cap); an
@@ -18,6 +19,10 @@ reward. Everything else lives here once:
   targets into root joint targets and reports targets it cannot reach (``info["unreachable_base_targets"]``).
 - domain randomization (``randomization.py``): kwargs ``observation_noise``, ``action_noise`` and
   ``randomize_friction``; each task sets its defaults in ``randomization_defaults``.
+- the acquisition phase (Sec. 4.4, ``asymdex_ms/grasp``): ``start="table"`` puts the objects on a table and
+  the hands at their pre-grasp poses; ``phase="grasp"`` makes the env the grasp task of Appendix B (observe the
+  grasping hands' joints and objects, act on their fingers, bases lifted by a script); ``set_phase`` hands over
+  to the interaction phase mid-episode (the two-stage runner).
 """
 import inspect
 from dataclasses import dataclass
@@ -36,14 +41,15 @@ from mani_skill.utils.structs.pose import Pose
 from mani_skill.utils.structs.types import GPUMemoryConfig, SimConfig
 
 from asymdex_ms.envs import se3, spaces
+from asymdex_ms.envs.spaces import ROLES
+from asymdex_ms.envs.building import place_at_rest
 from asymdex_ms.envs.randomization import ACTION_NOISE, FrictionRandomization, component_kind, noisy_observation
 from asymdex_ms.envs.grasps import load_grasps
 from asymdex_ms.envs.relative_control import relative_pose, split_relative_command
+from asymdex_ms.grasp.phase import ACQUISITION_BUFFERS, GraspPhase
 
-ROLES = ("dominant", "facilitating")
 
-
-class BimanualEnv(BaseEnv):
+class BimanualEnv(GraspPhase, BaseEnv):
     """Base class; see the module docstring. Subclasses set ``SUPPORTED_ROBOTS`` and the hooks."""
 
     SUPPORTED_REWARD_MODES = ["normalized_dense", "dense", "sparse", "none"]
@@ -79,10 +85,14 @@ class BimanualEnv(BaseEnv):
         observation_noise: bool = None,
         action_noise: bool = None,
         randomize_friction: bool = None,
+        start: str = "in_hand",
+        phase: str = "interact",
+        grasp_roles=None,
         robot_uids=None,
         **kwargs,
     ):
         _check_kwargs(type(self), kwargs)
+        self._configure_acquisition(start, phase, grasp_roles)
         chosen = dict(observation_noise=observation_noise, action_noise=action_noise, randomize_friction=randomize_friction)
         for name, value in chosen.items():
             setattr(self, name, bool(self.randomization_defaults[name] if value is None else value))
@@ -141,6 +151,15 @@ class BimanualEnv(BaseEnv):
     # ------------------------------------------------------------------ loading
     def _load_agent(self, options: dict):
         super()._load_agent(options, list(self.robot_poses))
+        self._configure_phase()
+
+    def _configure_phase(self):
+        """What this phase observes and acts on: the space's components, or in the grasp phase each grasping
+        hand's joints and object and its fingers."""
+        if self.phase == "grasp":
+            self._observed = [f"{role}_grasp" for role in self.grasp_roles]
+            self._action_sizes = {f"{r}_fingers": len(self._role(r).action_joint_names) for r in self.grasp_roles}
+            return
         self._observed = [
             name for name in self.space.observation if self.obs_joint_velocities or not name.endswith("_qvel")
         ]
@@ -152,6 +171,8 @@ class BimanualEnv(BaseEnv):
         self.ground = build_ground(self.scene)
         self._allocate_targets()
         self.grasps = load_grasps(self.grasp_name, self.grasp_seeds, self._open_qpos)
+        if self.start == "table":
+            self._load_table()
         self._load_objects(options)
         if self.randomize_friction:  # before the GPU sim is set up, which fixes each shape's material
             hands = [link for role in ROLES for link in self._role(role).robot.links]
@@ -171,7 +192,10 @@ class BimanualEnv(BaseEnv):
                 self._base_target[role][1][env_idx] = q
                 self._unreachable[role][env_idx] = False
             self._prev_action[env_idx] = 0.0
-            self.start_in_grasps(self.grasps, env_idx)
+            if self.start == "table":
+                self.start_at_pregrasps(env_idx)
+            else:
+                self.start_in_grasps(self.grasps, env_idx)
             if self.randomize_friction:
                 self._friction.sample(env_idx, self.noise_generator)
 
@@ -182,22 +206,25 @@ class BimanualEnv(BaseEnv):
         b = len(env_idx)
         with torch.device(self.device):
             for role in ROLES:
-                agent, grasp = self._role(role), grasps.get(role)
+                grasp = grasps.get(role)
                 p, q = self._base_target[role][0][env_idx], self._base_target[role][1][env_idx]
                 qpos = grasp.hand_qpos if grasp else self._open_qpos[role]
-                hand_qpos = torch.tensor([qpos[j] for j in agent.hand_joint_names])
-                agent.robot.set_qpos(agent.compose_qpos(self._base_joint_target[role][env_idx], hand_qpos.expand(b, -1)))
-                agent.robot.set_qvel(torch.zeros(b, agent.robot.max_dof))
-                target = torch.tensor(
-                    [grasp.finger_targets.get(j, 0.0) if grasp else 0.0 for j in agent.action_joint_names]
-                )
-                low, high = self._finger_limits[role]
-                self._finger_target[role][env_idx] = torch.maximum(torch.minimum(target, high), low)
+                self._set_hand(role, env_idx, qpos, grasp.finger_targets if grasp else {})
                 if grasp:
                     obj = torch.tensor(grasp.object_in_base).expand(b, -1)
                     pose = Pose.create_from_pq(*se3.pose_mul(p, q, obj[:, :3], obj[:, 3:]))
                     place_at_rest(getattr(self, f"{role}_object"), pose)
             self._place_contents(env_idx)
+
+    def _set_hand(self, role: str, env_idx: torch.Tensor, qpos: dict, targets: dict):
+        """Put a hand at its base target with hand joints ``qpos``, at rest, finger targets ``targets`` (0 if absent)."""
+        agent, b = self._role(role), len(env_idx)
+        hand_qpos = torch.tensor([qpos[j] for j in agent.hand_joint_names], device=self.device)
+        agent.robot.set_qpos(agent.compose_qpos(self._base_joint_target[role][env_idx], hand_qpos.expand(b, -1)))
+        agent.robot.set_qvel(torch.zeros(b, agent.robot.max_dof, device=self.device))
+        target = torch.tensor([targets.get(j, 0.0) for j in agent.action_joint_names], device=self.device)
+        low, high = self._finger_limits[role]
+        self._finger_target[role][env_idx] = torch.maximum(torch.minimum(target, high), low)
 
     def _place_contents(self, env_idx: torch.Tensor):
         """Put loose contents (e.g. beans in a cup) where they start, once the held objects are placed."""
@@ -213,6 +240,8 @@ class BimanualEnv(BaseEnv):
             self._prev_action = torch.zeros(n, sum(self._action_sizes.values()))
         self._finger_limits = {r: self._role(r).finger_target_limits() for r in ROLES}
         self._open_qpos = {r: self._role(r).open_hand_qpos() for r in ROLES}
+        if self.start == "table":
+            self._allocate_acquisition_buffers()
 
     # ------------------------------------------------------------------ actions
     def _step_action(self, action):
@@ -236,8 +265,13 @@ class BimanualEnv(BaseEnv):
         for role in ROLES:
             if f"{role}_fingers" in parts:
                 low, high = self._finger_limits[role]
-                target = self._finger_target[role] + self.finger_action_scale * parts[f"{role}_fingers"]
+                if self.phase == "grasp":  # Appendix B: the grasp policy outputs the finger targets themselves
+                    target = low + (parts[f"{role}_fingers"] + 1) / 2 * (high - low)
+                else:
+                    target = self._finger_target[role] + self.finger_action_scale * parts[f"{role}_fingers"]
                 self._finger_target[role] = torch.maximum(torch.minimum(target, high), low)
+        if self.phase == "grasp":
+            self._lift_bases()
         if "relative_base" in parts:
             rel = parts["relative_base"]
             W = split_relative_command(
@@ -264,6 +298,8 @@ class BimanualEnv(BaseEnv):
         super()._step_action(agent_action)
         self._prev_action = action
         self._after_control_step_state()
+        if self.phase == "grasp":
+            self._track_grasp_steadiness()
         return action
 
     def _after_control_step_state(self):
@@ -288,7 +324,10 @@ class BimanualEnv(BaseEnv):
         return self._noise_generator
 
     def get_info(self):
-        info = super().get_info()
+        if self.phase == "grasp":
+            info = dict(elapsed_steps=self.elapsed_steps.clone(), **self.evaluate_grasp())
+        else:
+            info = super().get_info()
         # how many of the two hands got a base target they could not reach in the last control step
         info["unreachable_base_targets"] = sum(self._unreachable[role].int() for role in ROLES)
         return info
@@ -338,6 +377,8 @@ class BimanualEnv(BaseEnv):
         out["facilitating_object_in_facilitating_base"] = lambda: pose(
             *relative_pose(*self._base_pose("facilitating"), *self._P_f())
         )
+        for role in ROLES:
+            out[f"{role}_grasp"] = lambda role=role: self.grasp_observation(role)
         return out
 
     def _get_obs_agent(self):
@@ -354,7 +395,7 @@ class BimanualEnv(BaseEnv):
         obs = {name: observe() for name, observe in self._observers.items()}
         if self.observation_noise:
             obs = {name: noisy_observation(self._noise_kinds[name], value, self.noise_generator) for name, value in obs.items()}
-        if self.obs_previous_action:
+        if self.obs_previous_action and self.phase != "grasp":
             obs["prev_action"] = self._prev_action.clone()
         return obs
 
@@ -362,6 +403,10 @@ class BimanualEnv(BaseEnv):
         return self._get_obs_extra(info)
 
     # ------------------------------------------------------------------ state
+    def _saved_buffers(self) -> tuple:
+        """The per-episode tensors the state holds: the task's, and the grasp phase's on the table."""
+        return self.episode_buffers + (ACQUISITION_BUFFERS if self.start == "table" else ())
+
     def get_state_dict(self):
         state = super().get_state_dict()
         state["task"] = dict(
@@ -370,7 +415,7 @@ class BimanualEnv(BaseEnv):
             **{f"{r}_base_joint_target": self._base_joint_target[r].clone() for r in ROLES},
             **{f"{r}_finger_target": self._finger_target[r].clone() for r in ROLES},
             **{f"{r}_unreachable": self._unreachable[r].clone() for r in ROLES},
-            **{name: getattr(self, name).clone() for name in self.episode_buffers},
+            **{name: getattr(self, name).clone() for name in self._saved_buffers()},
         )
         if self.randomize_friction:
             state["task"]["friction"] = self._friction.friction.clone()
@@ -390,7 +435,7 @@ class BimanualEnv(BaseEnv):
             self._finger_target[r][idx] = task[f"{r}_finger_target"].to(self.device)
             self._base_joint_target[r][idx] = task[f"{r}_base_joint_target"].to(self.device)
             self._unreachable[r][idx] = task[f"{r}_unreachable"].to(self.device)
-        for name in self.episode_buffers:
+        for name in self._saved_buffers():
             getattr(self, name)[idx] = task[name].to(self.device)
         if self.randomize_friction and "friction" in task:
             env_idx = torch.arange(self.num_envs, device=self.device) if env_idx is None else env_idx
@@ -406,6 +451,8 @@ class BimanualEnv(BaseEnv):
         raise NotImplementedError
 
     def compute_dense_reward(self, obs, action, info):
+        if self.phase == "grasp":
+            return self.grasp_reward()
         a1, a2, a3, a4 = self.reward_weights
         return (
             a1 * self.hand_distance_reward(info)
@@ -415,6 +462,8 @@ class BimanualEnv(BaseEnv):
         )
 
     def compute_normalized_dense_reward(self, obs, action, info):
+        if self.phase == "grasp":  # each hand's R_rel_pos + R_rel_rot is at most 2
+            return self.grasp_reward() / (2 * len(self.grasp_roles))
         a1, a2, _, a4 = self.reward_weights
         return self.compute_dense_reward(obs, action, info) / (a1 + a2 * self.progress_bound + a4)
 
@@ -437,22 +486,6 @@ class BimanualEnv(BaseEnv):
 
     def action_penalty(self, action: torch.Tensor) -> torch.Tensor:
         return (action**2).sum(dim=-1)
-
-
-def place_at_rest(obj, pose: Pose):
-    """Put an actor, or an articulated object by its root link (joints at 0), at ``pose``, at rest."""
-    n, device = len(pose.p), pose.p.device
-    if isinstance(obj, Link):
-        art = obj.articulation
-        art.set_root_pose(pose)
-        art.set_root_linear_velocity(torch.zeros(n, 3, device=device))
-        art.set_root_angular_velocity(torch.zeros(n, 3, device=device))
-        art.set_qpos(torch.zeros(n, art.max_dof, device=device))
-        art.set_qvel(torch.zeros(n, art.max_dof, device=device))
-    else:
-        obj.set_pose(pose)
-        obj.set_linear_velocity(torch.zeros(n, 3, device=device))
-        obj.set_angular_velocity(torch.zeros(n, 3, device=device))
 
 
 def world_point(obj, local) -> torch.Tensor:

@@ -1,9 +1,12 @@
-"""Scene-building pieces that several tasks share: a mesh object with concave collision, and a
-passive joint held in its seat by a detent."""
+"""Scene-building pieces that several tasks share: a mesh object with concave collision, a passive joint
+held in its seat by a detent, and putting an object somewhere at rest."""
 import sapien
+import torch
 
 from mani_skill.utils.structs.actor import Actor
 from mani_skill.utils.structs.articulation_joint import ArticulationJoint
+from mani_skill.utils.structs.link import Link
+from mani_skill.utils.structs.pose import Pose
 
 
 def mesh_actor(scene, paths: dict, name: str, color, density: float, initial_pose: sapien.Pose) -> Actor:
@@ -26,3 +29,19 @@ def seat_with_detent(joint: ArticulationJoint, force: float, stiffness: float = 
     keeps it within 0.1 mm.
     """
     joint.set_drive_properties(stiffness=stiffness, damping=damping, force_limit=force)
+
+
+def place_at_rest(obj, pose: Pose):
+    """Put an actor, or an articulated object by its root link (joints at 0), at ``pose``, at rest."""
+    n, device = len(pose.p), pose.p.device
+    if isinstance(obj, Link):
+        art = obj.articulation
+        art.set_root_pose(pose)
+        art.set_root_linear_velocity(torch.zeros(n, 3, device=device))
+        art.set_root_angular_velocity(torch.zeros(n, 3, device=device))
+        art.set_qpos(torch.zeros(n, art.max_dof, device=device))
+        art.set_qvel(torch.zeros(n, art.max_dof, device=device))
+    else:
+        obj.set_pose(pose)
+        obj.set_linear_velocity(torch.zeros(n, 3, device=device))
+        obj.set_angular_velocity(torch.zeros(n, 3, device=device))

@@ -28,6 +28,7 @@ from dataclasses import dataclass
 #   relative_base: change of the dominant base's pose relative to P_f, split by Eq. 1
 POSE = 7
 BASE_ACTION = 6
+ROLES = ("dominant", "facilitating")  # the two hands' roles; component names start with them
 
 
 @dataclass(frozen=True)

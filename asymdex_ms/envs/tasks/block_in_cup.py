@@ -8,12 +8,18 @@ from asymdex_ms.assets import objects
 from asymdex_ms.envs.bimanual import BimanualEnv, hand_orientation, HandStart, world_point
 from asymdex_ms.envs.building import mesh_actor
 from asymdex_ms.envs.grasps import POWER_GRASP, GraspSeed
+from asymdex_ms.grasp.acquisition import OnTable
 
 # Dominant (right) hand: forearm vertical, fingers down, palm facing the other hand; the "axis
 # along the arm" of the randomized rotation is then the vertical.
 DOMINANT_NOMINAL_Q = hand_orientation(fingers=[0, 0, -1], palm=[0, 1, 0])
 # Facilitating (left) hand: forearm horizontal, fingers toward -y, palm up; the cup stands on the palm.
 FACILITATING_NOMINAL_Q = hand_orientation(fingers=[0, -1, 0], palm=[0, 0, 1])
+# On the table (start="table"): the block rests turned so that the block grasp's hand is palm down, fingers
+# towards +y (the cube looks the same either way); the cup is upright, turned so that its side grasp's
+# hand reaches it with the fingers towards -y (the cup looks the same either way).
+BLOCK_ON_TABLE_Q = tuple(hand_orientation(fingers=[0, 1, 0], palm=[0, 0, -1]).tolist())
+CUP_ON_TABLE_Q = (0.7071068, 0.0, 0.0, -0.7071068)
 
 
 @register_env("BlockInCup-v1", max_episode_steps=150)
@@ -28,6 +34,9 @@ class BlockInCupEnv(BimanualEnv):
     - dominant hand base rotated about its forearm axis by U(-1.57, 1.57) rad
     - facilitating hand base fixed at [0.55, 0.6, 0.8]
     - block and cup start in their hands' grasps (held by contact and friction only)
+    - ``start="table"``: block centre x ~ U(0.45, 0.55), y ~ U(0.0, 0.1) and cup centre x ~ U(0.5, 0.6),
+      y ~ U(0.4, 0.5) on a table whose top is at 0.3 m, each turned about the vertical by U(-0.3, 0.3) rad;
+      each hand open at its pre-grasp pose (``asymdex_ms/grasp/annotations/block_in_cup.json``)
 
     **Success Conditions:**
     - the block centre is within 0.035 m of the cup centre (only possible with the block inside).
@@ -46,6 +55,10 @@ class BlockInCupEnv(BimanualEnv):
     hand_starts = dict(
         dominant=HandStart(low=(0.3, -0.2, 0.7), high=(0.7, 0.0, 1.1), q=DOMINANT_NOMINAL_Q, roll=1.57),
         facilitating=HandStart(low=(0.55, 0.6, 0.8), high=(0.55, 0.6, 0.8), q=FACILITATING_NOMINAL_Q),
+    )
+    table_starts = dict(
+        dominant=OnTable(low=(0.45, 0.0), high=(0.55, 0.1), height=block_half_size, q=BLOCK_ON_TABLE_Q, yaw=0.3),
+        facilitating=OnTable(low=(0.5, 0.4), high=(0.6, 0.5), height=cup_dims["height"] / 2, q=CUP_ON_TABLE_Q, yaw=0.3),
     )
 
     @classmethod

@@ -6,6 +6,7 @@ from mani_skill.utils.registration import register_env
 from asymdex_ms.envs.bimanual import BimanualEnv, HandStart, hand_orientation, world_point
 from asymdex_ms.envs.building import seat_with_detent
 from asymdex_ms.envs.grasps import GraspSeed
+from asymdex_ms.grasp.acquisition import OnTable
 
 # Both forearms horizontal and pointing at each other along y, as the bases are 0.8 m apart in y.
 # Dominant (right) hand: palm down, reaching over the bottle.
@@ -29,6 +30,9 @@ class BottleCapEnv(BimanualEnv):
     - facilitating hand base position x ~ U(0.53, 0.57), y ~ U(0.59, 0.61), z ~ U(0.43, 0.45),
       rotated about its forearm axis by U(-0.5, 0.5) rad
     - the bottle starts in the facilitating hand's grasp (held by contact and friction only)
+    - ``start="table"``: the bottle lies on its side on a table whose top is at 0.3 m, centre x ~ U(0.5, 0.6),
+      y ~ U(0.2, 0.3), turned about the vertical by U(-0.3, 0.3) rad; the facilitating hand open at its
+      pre-grasp pose above it (``asymdex_ms/grasp/annotations/bottle_cap.json``); the dominant hand as above
 
     **Success Conditions:**
     - the cap is 0.05 m or more away from its seat on the bottle.
@@ -62,6 +66,12 @@ class BottleCapEnv(BimanualEnv):
         dominant=HandStart(low=(0.58, -0.21, 0.58), high=(0.62, -0.19, 0.62), q=DOMINANT_NOMINAL_Q, roll=1.0),
         facilitating=HandStart(low=(0.53, 0.59, 0.43), high=(0.57, 0.61, 0.45), q=FACILITATING_NOMINAL_Q, roll=0.5),
     )
+    # on the table the bottle lies on its side along x, the cap towards +x as in the hand, so that the
+    # facilitating hand takes it palm down with the in-hand grasp and turns it palm up while lifting it
+    table_starts = dict(
+        facilitating=OnTable(low=(0.5, 0.2), high=(0.6, 0.3), height=body_radius, q=(0.5, 0.5, 0.5, 0.5), yaw=0.3),
+    )
+    table_center = (0.55, 0.25)
     grasp_seeds = dict(
         facilitating=GraspSeed(
             # the bottle axis along the hand's x (across the palm), the fingers and thumb around it

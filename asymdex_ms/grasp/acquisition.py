@@ -1,0 +1,86 @@
+"""What the grasp phase adds to a task (Appendix B): the table, the scripted lift of the hand base, the
+grasp reward, and the firm-grasp test that hands an object over to the interaction policy."""
+from dataclasses import dataclass
+
+import sapien
+import torch
+from mani_skill.utils.building import actors
+
+from asymdex_ms.envs import se3
+
+# The scripted lift (control steps at 60 Hz): the base waits while the fingers close, rises straight up by
+# ``LIFT_CLEARANCE``, then moves and turns to where the interaction phase starts.
+CLOSE_STEPS = 20
+RISE_STEPS = 30
+CARRY_STEPS = 50
+LIFT_STEPS = CLOSE_STEPS + RISE_STEPS + CARRY_STEPS
+LIFT_CLEARANCE = 0.15  # m
+# Appendix B's R_rel_pos = (alpha - |x_obj - x_initial|) * beta (m, 1/m): 1 while the object stays put in
+# the hand, 0 when it has slipped by alpha.
+REWARD_ALPHA, REWARD_BETA = 0.1, 10.0
+# The firm-grasp test: lift finished, object this far above where it rested, and its pose in the hand
+# changing by less than the tolerances in each of the last FIRM_STEPS steps.
+OFF_TABLE = 0.05  # m
+FIRM_STEPS = 10
+FIRM_POSITION, FIRM_ANGLE = 0.002, 0.035  # m, rad (2 mm, 2 deg) per step
+# A grasp-phase episode: the lift, then the firm-grasp test's window.
+GRASP_STEPS = LIFT_STEPS + FIRM_STEPS
+
+
+@dataclass(frozen=True)
+class OnTable:
+    """Where an object rests on the table: centre (x, y) ~ U(low, high), ``height`` above the table top,
+    resting orientation ``q`` (wxyz) turned about the vertical by ~ U(-yaw, yaw)."""
+
+    low: tuple
+    high: tuple
+    height: float
+    q: tuple = (1.0, 0.0, 0.0, 0.0)
+    yaw: float = 0.0
+
+    def sample(self, b: int, table_top: float):
+        low, high = torch.tensor(self.low), torch.tensor(self.high)
+        xy = low + (high - low) * torch.rand(b, 2)
+        p = torch.cat([xy, torch.full((b, 1), table_top + self.height)], dim=-1)
+        angle = (torch.rand(b, 1) * 2 - 1) * self.yaw
+        turn = se3.axis_angle_to_quaternion(angle * torch.tensor([0.0, 0.0, 1.0]))
+        return p, se3.quaternion_multiply(turn, torch.tensor(self.q).expand(b, -1))
+
+
+def build_table(scene, top: float, center: tuple, half_size: tuple):
+    """A static box whose top surface is at height ``top``, centred at ``center`` (x, y)."""
+    pose = sapien.Pose(p=[center[0], center[1], top - half_size[2]])
+    return actors.build_box(scene, half_size, [0.55, 0.4, 0.3, 1], "table", body_type="static", initial_pose=pose)
+
+
+def _smoothstep(t: torch.Tensor) -> torch.Tensor:
+    t = t.clamp(0.0, 1.0)
+    return t * t * (3 - 2 * t)
+
+
+def lift_pose(start: tuple, goal: tuple, step: torch.Tensor) -> tuple:
+    """The base pose target at control step ``step`` (N,) of the lift from ``start`` to ``goal`` ((p, q), each
+    batched): wait ``CLOSE_STEPS``, rise by ``LIFT_CLEARANCE``, then move in a straight line and turn at a
+    constant axis to the goal (smoothstep timing in each part)."""
+    (p0, q0), (p1, q1) = start, goal
+    step = step.float().unsqueeze(-1)
+    up = torch.tensor([0.0, 0.0, LIFT_CLEARANCE], device=p0.device)
+    rise = _smoothstep((step - CLOSE_STEPS) / RISE_STEPS)
+    carry = _smoothstep((step - CLOSE_STEPS - RISE_STEPS) / CARRY_STEPS)
+    p = p0 + rise * up + carry * (p1 - p0 - up)
+    turn = se3.axis_angle(se3.quaternion_multiply(se3.quaternion_invert(q0), q1))
+    return p, se3.quaternion_multiply(q0, se3.axis_angle_to_quaternion(carry * turn))
+
+
+def grasp_reward(x_obj, x_initial, u_obj, u_hand) -> torch.Tensor:
+    """Appendix B: R_rel_pos + R_rel_rot = (alpha - |x_obj - x_initial|) beta + <u_obj, u_hand>, where x is the
+    object's position in the hand base frame and u_obj, u_hand are world directions fixed in the object and
+    the hand that coincide when the grasp starts."""
+    r_pos = (REWARD_ALPHA - torch.linalg.norm(x_obj - x_initial, dim=-1)) * REWARD_BETA
+    return r_pos + (u_obj * u_hand).sum(-1)
+
+
+def pose_change(p, q, p_prev, q_prev) -> tuple:
+    """(distance, angle) between two poses, batched."""
+    angle = torch.linalg.norm(se3.axis_angle(se3.quaternion_multiply(q, se3.quaternion_invert(q_prev))), dim=-1)
+    return torch.linalg.norm(p - p_prev, dim=-1), angle

@@ -1,0 +1,210 @@
+"""Grasp, then interact (Sec. 4.4 and 5.3): train each method's stages with the same total number of env
+interactions, and evaluate the whole pipeline from the table.
+
+A config (``baselines/two_stage/<env-id>.json``) gives the total budget and, per method, its stages and their
+shares of it:
+
+- ``grasp``: a grasp policy for one hand (``grasp_roles``), in the env's grasp phase (Appendix B);
+- ``interaction``: the interaction policy in a space (``space``), trained from the in-hand start, which is
+  where the grasp phase's scripted lift brings the objects;
+- ``monolithic``: one policy from the table, with the task reward only (hands start at their pre-grasps).
+
+Each stage's budget is a whole number of PPO batches; the last stage takes what the others leave, so every
+method trains for exactly the same number of env steps.
+
+Pipeline evaluation: reset from the table; run the grasp policies (all grasping hands at once) through the
+grasp phase; switch to the interaction policy where the firm-grasp test passes (``BimanualEnv.grasp_firm``:
+the lift finished, each object 5 cm above where it rested and steady in its hand for 10 steps); an episode
+succeeds if it switched and the task then succeeds within the task's episode length. A monolithic run is
+evaluated on its own env (success at any step of ``GRASP_STEPS`` + the task's length).
+
+    python -m asymdex_ms.grasp.two_stage train --config baselines/two_stage/BottleCap-v1.json --method asymdex
+    python -m asymdex_ms.grasp.two_stage evaluate --run runs/two_stage/BottleCap-v1__asymdex__1
+"""
+import json
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Optional
+
+import gymnasium as gym
+import numpy as np
+import torch
+import tyro
+
+from asymdex_ms import ppo
+from asymdex_ms.grasp import acquisition
+
+STAGE_KINDS = ("grasp", "interaction", "monolithic")
+
+
+@dataclass(frozen=True)
+class Stage:
+    name: str
+    kind: str
+    timesteps: int
+    space: str = "asymdex"
+    env_kwargs: dict = field(default_factory=dict)
+
+
+def load_config(path: str) -> dict:
+    config = json.loads(Path(path).read_text())
+    for method, stages in config["methods"].items():
+        for stage in stages:
+            if stage["kind"] not in STAGE_KINDS:
+                raise ValueError(f"{path}: stage kind must be one of {list(STAGE_KINDS)}, got {stage['kind']!r}")
+        if abs(sum(s["share"] for s in stages) - 1.0) > 1e-9:
+            raise ValueError(f"{path}: the shares of {method!r} must add up to 1")
+    return config
+
+
+def plan(config: dict, method: str, total_timesteps: int, batch_size: int) -> list:
+    """The method's stages with their env steps: whole batches, summing to the same total for every method."""
+    if method not in config["methods"]:
+        raise ValueError(f"method must be one of {sorted(config['methods'])}, got {method!r}")
+    batches = total_timesteps // batch_size
+    if batches < len(config["methods"][method]):
+        raise ValueError(f"{total_timesteps} steps are fewer than one batch ({batch_size}) per stage")
+    stages, used = [], 0
+    specs = config["methods"][method]
+    for i, spec in enumerate(specs):
+        n = batches - used if i == len(specs) - 1 else max(1, int(spec["share"] * batches))
+        used += n
+        env_kwargs, space = {}, spec.get("space", "asymdex")
+        if spec["kind"] == "grasp":
+            env_kwargs = dict(start="table", phase="grasp", grasp_roles=spec["grasp_roles"])
+            name = f"grasp_{spec['grasp_roles']}"
+        elif spec["kind"] == "monolithic":
+            steps = gym.spec(config["env_id"]).max_episode_steps + acquisition.GRASP_STEPS
+            env_kwargs = dict(start="table", max_episode_steps=steps)
+            name = "monolithic"
+        else:
+            name = "interaction"
+        stages.append(Stage(name, spec["kind"], n * batch_size, space, env_kwargs))
+    return stages
+
+
+@dataclass
+class Train:
+    """Train every stage of one method (a stage already trained is skipped; an interrupted one resumes)."""
+
+    config: str
+    method: str = "asymdex"
+    total_timesteps: Optional[int] = None
+    """default: the config's"""
+    num_envs: Optional[int] = None
+    num_steps: int = 32
+    seed: int = 1
+    runs_dir: str = "runs/two_stage"
+
+
+@dataclass
+class Evaluate:
+    """Evaluate a trained method from the table."""
+
+    run: str
+    episodes: int = 20
+    seed: int = 1
+
+
+def train(cfg: Train) -> Path:
+    config = load_config(cfg.config)
+    total = cfg.total_timesteps or config["total_timesteps"]
+    gpu, num_envs, _ = ppo._resolve(ppo.Args(num_envs=cfg.num_envs))
+    stages = plan(config, cfg.method, total, num_envs * cfg.num_steps)
+    run_dir = Path(cfg.runs_dir) / f"{config['env_id']}__{cfg.method}__{cfg.seed}"
+    run_dir.mkdir(parents=True, exist_ok=True)
+    record = dict(env_id=config["env_id"], method=cfg.method, total_timesteps=sum(s.timesteps for s in stages), stages=[])
+    for stage in stages:
+        stage_dir = run_dir / stage.name
+        args = ppo.Args(
+            env_id=config["env_id"], space=stage.space, env_kwargs=stage.env_kwargs, total_timesteps=stage.timesteps,
+            num_envs=num_envs, num_steps=cfg.num_steps, seed=cfg.seed, exp_name=stage.name, runs_dir=str(run_dir),
+        )  # fmt: skip
+        latest = stage_dir / "checkpoints" / "latest.pt"
+        done = latest.exists() and torch.load(latest, weights_only=False)["global_step"] >= stage.timesteps
+        if not done:
+            ppo.train(ppo.Args(resume=str(stage_dir)) if latest.exists() else args)
+        trained = torch.load(latest, weights_only=False)["global_step"]
+        record["stages"].append(dict(name=stage.name, kind=stage.kind, space=stage.space, env_kwargs=stage.env_kwargs,
+                                     planned_steps=stage.timesteps, trained_steps=trained))  # fmt: skip
+        (run_dir / "stages.json").write_text(json.dumps(record, indent=1))
+    return run_dir
+
+
+def load_agent(checkpoint: Path) -> ppo.Agent:
+    state = torch.load(checkpoint, weights_only=False)
+    agent = ppo.Agent(state["obs_dim"], state["act_dim"], ppo.Args(**ppo._saved_args(state["config"])))
+    agent.load_state_dict(state["agent"])
+    return agent.eval()
+
+
+def run_pipeline(env_id: str, grasp_agents: dict, interaction_agent, space: str, episodes: int, seed: int) -> dict:
+    """Episodes from the table: grasp policies, the firm-grasp switch, then the interaction policy (CPU sim,
+    one env). Returns the grasp (switch) rate, the pipeline success rate and its standard error."""
+    env = gym.make(env_id, start="table", phase="grasp", space=space, num_envs=1, sim_backend="cpu", obs_mode="state")
+    u = env.unwrapped
+    if set(grasp_agents) != set(u.grasp_roles):
+        raise ValueError(f"{env_id} grasps with {list(u.grasp_roles)}; got grasp policies for {sorted(grasp_agents)}")
+    task_steps = gym.spec(env_id).max_episode_steps
+    switched, succeeded = [], []
+    for episode in range(episodes):
+        u.reset(seed=seed + 10_000 + episode)
+        with torch.no_grad():
+            for _ in range(acquisition.GRASP_STEPS):
+                action = [grasp_agents[r].act(u.grasp_observation(r), deterministic=True) for r in u.grasp_roles]
+                u.step(torch.cat(action, dim=-1))
+            firm = bool(u.grasp_firm().all())
+            success = False
+            if firm:
+                u.set_phase("interact")
+                obs = u.get_obs()
+                if obs.shape[-1] != interaction_agent.obs_rms.mean.shape[0]:
+                    raise ValueError(f"the interaction policy takes {interaction_agent.obs_rms.mean.shape[0]} "
+                                     f"observations; {env_id} in space {space!r} gives {obs.shape[-1]}")  # fmt: skip
+                for _ in range(task_steps):
+                    obs, _, terminated, _, info = u.step(interaction_agent.act(obs, deterministic=True))
+                    success |= bool(info["success"].any())
+                    if terminated.any():
+                        break
+                u.set_phase("grasp")
+        switched.append(firm)
+        succeeded.append(success)
+    env.close()
+    s = np.asarray(succeeded, dtype=float)
+    return dict(
+        grasp_rate=float(np.mean(switched)),
+        success_rate=float(s.mean()),
+        success_rate_se=float(s.std(ddof=1) / np.sqrt(len(s))) if len(s) > 1 else 0.0,
+        episodes=episodes,
+    )
+
+
+def evaluate(cfg: Evaluate) -> dict:
+    run_dir = Path(cfg.run)
+    record = json.loads((run_dir / "stages.json").read_text())
+    checkpoint = lambda stage: run_dir / stage["name"] / "checkpoints" / "latest.pt"  # noqa: E731
+    stages = {s["kind"]: s for s in record["stages"] if s["kind"] != "grasp"}
+    if "monolithic" in stages:
+        state = torch.load(checkpoint(stages["monolithic"]), weights_only=False)
+        args = ppo.Args(**{**ppo._saved_args(state["config"]), "seed": cfg.seed})
+        result = ppo.evaluate(args, load_agent(checkpoint(stages["monolithic"])), cfg.episodes)
+    else:
+        grasps = {s["env_kwargs"]["grasp_roles"]: load_agent(checkpoint(s)) for s in record["stages"] if s["kind"] == "grasp"}
+        interaction = stages["interaction"]
+        result = run_pipeline(
+            record["env_id"], grasps, load_agent(checkpoint(interaction)), interaction["space"], cfg.episodes, cfg.seed
+        )
+    result = dict(method=record["method"], env_id=record["env_id"], total_timesteps=record["total_timesteps"], **result)
+    (run_dir / "evaluation.json").write_text(json.dumps(result, indent=1))
+    return result
+
+
+def main(cmd: Train | Evaluate):
+    if isinstance(cmd, Train):
+        print(f"trained in {train(cmd)}")
+    else:
+        print(json.dumps(evaluate(cmd), indent=1))
+
+
+if __name__ == "__main__":
+    main(tyro.cli(Train | Evaluate))

@@ -1,0 +1,196 @@
+"""The acquisition phase: the tabletop start, the pre-grasp annotations, the grasp env and the firm-grasp switch."""
+import gymnasium as gym
+import pytest
+import torch
+
+from asymdex_ms.envs import se3
+from asymdex_ms.envs.relative_control import relative_pose
+from asymdex_ms.grasp import acquisition
+from asymdex_ms.grasp.pregrasp import close_and_lift, load_pregrasps
+
+# (task, the hands that grasp from its table)
+TABLE_TASKS = [("BlockInCup-v1", ("dominant", "facilitating")), ("BottleCap-v1", ("facilitating",))]
+
+
+def _grasp_env(env_factory, env_id, roles, **kwargs):
+    return env_factory(env_id, start="table", phase="grasp", grasp_roles=",".join(roles), **kwargs)
+
+
+@pytest.mark.parametrize("env_id,roles", TABLE_TASKS)
+def test_objects_rest_on_the_table_with_each_hand_at_its_pregrasp(env_factory, env_id, roles):
+    env = _grasp_env(env_factory, env_id, roles)
+    u = env.unwrapped
+    annotations = load_pregrasps(u.grasp_name)
+    positions = []
+    for seed in (0, 1):
+        env.reset(seed=seed)
+        hold = u.grasp_action({r: u._finger_target[r].clone() for r in u.grasp_roles})
+        for _ in range(10):  # the open hands wait at their pre-grasps: nothing should move
+            env.step(hold)
+        for role in roles:
+            obj = getattr(u, f"{role}_object").pose
+            on_table = u.table_top + u.table_starts[role].height
+            assert abs(obj.p[0, 2].item() - on_table) < 2e-3, f"{role}'s object is not resting on the table"
+            base = getattr(u, role).base_link.pose
+            p, q = relative_pose(base.p, base.q, obj.p, obj.q)
+            expected = torch.tensor(annotations[role].object_in_base)
+            assert torch.linalg.norm(p[0] - expected[:3]) < 5e-3, f"{role} is not at its pre-grasp"
+            assert se3.rotation_error(expected[None, 3:], q).norm() < 0.05
+            positions.append(obj.p[0, :2].clone())
+    assert torch.linalg.norm(positions[0] - positions[len(roles)]) > 1e-3, "table positions are not randomized"
+
+
+@pytest.mark.parametrize("env_id,roles", TABLE_TASKS)
+def test_annotated_pregrasp_and_a_closing_lift_every_object(env_factory, env_id, roles):
+    """Sanity of the annotations and the physics: the scripted closing holds each object through the lift."""
+    env = _grasp_env(env_factory, env_id, roles)
+    u = env.unwrapped
+    for seed in (0, 1):
+        env.reset(seed=seed)
+        rest = {r: getattr(u, f"{r}_object").pose.p[0, 2].item() for r in roles}
+        firm = close_and_lift(env)
+        assert firm.all(), f"seed {seed}: grasp not firm after the lift: {dict(zip(u.grasp_roles, firm[0].tolist()))}"
+        for role in roles:
+            assert getattr(u, f"{role}_object").pose.p[0, 2].item() - rest[role] > 0.1
+        assert u.get_info()["success"].all()
+
+
+def test_without_closing_the_object_stays_and_the_switch_never_fires(env_factory):
+    env = _grasp_env(env_factory, "BottleCap-v1", ("facilitating",))
+    u = env.unwrapped
+    env.reset(seed=0)
+    rest = u.bottle.pose.p[0, 2].item()
+    fired = False
+    hold_open = u.grasp_action(dict(facilitating=u._finger_target["facilitating"].clone()))  # the pre-grasp's targets
+    for _ in range(acquisition.GRASP_STEPS):
+        _, _, terminated, _, info = env.step(hold_open)
+        fired |= bool(u.grasp_firm().any())
+    assert not fired
+    assert u.bottle.pose.p[0, 2].item() - rest < 0.02  # not lifted
+    assert info["fail"].all() and not info["success"].any() and terminated.all()
+
+
+def test_switch_waits_for_the_lift_and_a_steady_grasp(env_factory):
+    env = _grasp_env(env_factory, "BottleCap-v1", ("facilitating",))
+    u = env.unwrapped
+    env.reset(seed=0)
+    before_end = []
+    close_and_lift(env, on_step=lambda step: before_end.append(bool(u.grasp_firm().any())) if step < acquisition.LIFT_STEPS - 1 else None)
+    assert not any(before_end), "the switch fired before the lift had finished"
+    assert u.grasp_firm().all()
+    # open the hand: the bottle drops, so its pose in the hand changes and the switch goes off
+    low, _ = u._finger_limits["facilitating"]
+    for _ in range(5):
+        env.step(u.grasp_action(dict(facilitating=low.expand(1, -1))))
+    assert not u.grasp_firm().any()
+
+
+@pytest.mark.parametrize("env_id,roles", TABLE_TASKS)
+def test_grasp_env_spaces_and_reward(env_factory, env_id, roles):
+    for role in roles:
+        env = _grasp_env(env_factory, env_id, (role,))
+        u = env.unwrapped
+        agent = getattr(u, role)
+        obs, _ = env.reset(seed=0)
+        # Appendix B: hand joint positions and velocities, and the object's pose in the hand base frame
+        assert obs.shape[-1] == 2 * len(agent.hand_joint_names) + 7
+        assert torch.allclose(obs[0], u.grasp_observation(role)[0])
+        assert env.action_space.shape[-1] == len(agent.action_joint_names)
+        _, reward, *_ = env.step(u.grasp_action({role: u._finger_target[role].clone()}))
+        # both terms are at their maximum, 1 + 1, while the object has not moved in the hand (the default
+        # normalized_dense reward divides by that maximum)
+        assert reward.item() == pytest.approx(1.0, abs=0.03)
+        assert u.compute_dense_reward(None, None, None).item() == pytest.approx(2.0, abs=0.06)
+        assert u.get_state_dict()["task"]["_lift_step"].item() == 1
+
+
+def test_grasp_reward_falls_as_the_object_leaves_the_hand():
+    x0 = torch.zeros(1, 3)
+    u = torch.tensor([[0.0, 0.0, 1.0]])
+    held = acquisition.grasp_reward(x0, x0, u, u)
+    slipped = acquisition.grasp_reward(x0 + torch.tensor([[0.05, 0, 0]]), x0, u, u)
+    turned = acquisition.grasp_reward(x0, x0, torch.tensor([[1.0, 0.0, 0.0]]), u)
+    assert held.item() == pytest.approx(2.0)
+    assert slipped.item() == pytest.approx(1.5)  # (0.1 - 0.05) * 10 + 1
+    assert turned.item() == pytest.approx(1.0)
+
+
+def test_lift_script_starts_rises_then_reaches_its_goal():
+    start = (torch.tensor([[0.5, 0.2, 0.35]]), torch.tensor([[1.0, 0.0, 0.0, 0.0]]))
+    goal = (torch.tensor([[0.5, 0.6, 0.8]]), se3.axis_angle_to_quaternion(torch.tensor([[0.0, 0.0, 1.0]])))
+    at = lambda step: acquisition.lift_pose(start, goal, torch.tensor([step]))  # noqa: E731
+    p, q = at(acquisition.CLOSE_STEPS)
+    assert torch.allclose(p, start[0]) and torch.allclose(q, start[1])  # still while the fingers close
+    p, q = at(acquisition.CLOSE_STEPS + acquisition.RISE_STEPS)
+    assert torch.allclose(p, start[0] + torch.tensor([0, 0, acquisition.LIFT_CLEARANCE]), atol=1e-6)
+    assert torch.allclose(q, start[1], atol=1e-6)  # straight up, not turned yet
+    p, q = at(acquisition.LIFT_STEPS)
+    assert torch.allclose(p, goal[0], atol=1e-6) and se3.rotation_error(goal[1], q).norm() < 1e-5
+
+
+def test_tabletop_state_round_trip(env_factory):
+    env = _grasp_env(env_factory, "BlockInCup-v1", ("dominant", "facilitating"))
+    u = env.unwrapped
+    env.reset(seed=0)
+    for _ in range(30):
+        env.step(env.action_space.sample())
+    state = u.get_state_dict()
+    firm = u.grasp_firm().clone()
+    obs = u.get_obs()
+    env.reset(seed=5)
+    u.set_state_dict(state)
+    assert torch.equal(u.grasp_firm(), firm)
+    assert torch.allclose(u.get_obs(), obs, atol=1e-5)
+
+
+def test_monolithic_env_starts_at_the_pregrasps_with_the_task_space(env_factory):
+    """The Monolithic baseline's env: the interaction space and task reward, from the table."""
+    table = env_factory("BlockInCup-v1", start="table", space="sym")
+    in_hand = env_factory("BlockInCup-v1", space="sym")
+    obs, _ = table.reset(seed=0)
+    assert obs.shape == in_hand.reset(seed=0)[0].shape
+    assert table.action_space.shape == in_hand.action_space.shape
+    _, _, _, _, info = table.step(torch.zeros(table.action_space.shape))
+    assert "block_cup_distance" in info and not info["success"].any() and not info["fail"].any()
+
+
+def test_set_phase_hands_over_to_the_interaction_space(env_factory):
+    env = _grasp_env(env_factory, "BottleCap-v1", ("facilitating",), space="asymdex")
+    u = env.unwrapped
+    env.reset(seed=0)
+    close_and_lift(env)
+    u.set_phase("interact")
+    in_hand = env_factory("BottleCap-v1", space="asymdex")
+    assert u.get_obs().shape == in_hand.reset(seed=0)[0].shape
+    assert u.single_action_space.shape == in_hand.unwrapped.single_action_space.shape
+    _, _, _, _, info = u.step(torch.zeros(1, u.single_action_space.shape[0]))
+    assert "cap_off_seat" in info and not info["fail"].any()  # the bottle is still held
+
+
+@pytest.mark.parametrize(
+    "env_id,kwargs,message",
+    [
+        ("Stack-v1", dict(start="table"), "only the in-hand start"),
+        ("BlockInCupArm-v1", dict(start="table"), "only the in-hand start"),
+        ("BlockInCup-v1", dict(start="shelf"), r"start must be one of \['in_hand', 'table'\]"),
+        ("BlockInCup-v1", dict(phase="grasp"), "needs start='table'"),
+        ("BlockInCup-v1", dict(phase="lift"), r"phase must be one of \['interact', 'grasp'\]"),
+        ("BottleCap-v1", dict(start="table", phase="grasp", grasp_roles="dominant"), r"grasp_roles must be some of \['facilitating'\]"),
+    ],
+)
+def test_bad_acquisition_kwargs_raise(env_id, kwargs, message):
+    with pytest.raises(ValueError, match=message):
+        gym.make(env_id, num_envs=1, sim_backend="cpu", **kwargs)
+
+
+def test_grasp_actions_are_finger_targets(env_factory):
+    """Appendix B: the grasp policy's action is the target joint positions (each range mapped onto [-1, 1])."""
+    env = _grasp_env(env_factory, "BottleCap-v1", ("facilitating",))
+    u = env.unwrapped
+    env.reset(seed=0)
+    low, high = u._finger_limits["facilitating"]
+    for a, expected in [(-1.0, low), (1.0, high), (0.0, (low + high) / 2)]:
+        env.step(torch.full(env.action_space.shape, a))
+        assert torch.allclose(u._finger_target["facilitating"][0], expected, atol=1e-6)
+    target = low + 0.3 * (high - low)
+    assert torch.allclose(u.grasp_action(dict(facilitating=target[None])), torch.full((1, len(low)), -0.4), atol=1e-6)
