@@ -4,8 +4,10 @@ from pathlib import Path
 
 import gymnasium as gym
 import pytest
+import torch
 from mani_skill.utils.registration import REGISTERED_ENVS
 
+from asymdex_ms import ppo
 from asymdex_ms.grasp import acquisition, two_stage
 
 CONFIGS = sorted((Path(__file__).parent.parent / "baselines" / "two_stage").glob("*.json"))
@@ -68,12 +70,63 @@ def test_each_method_trains_its_budget_and_evaluates_from_the_table(tmp_path):
         assert all(s["trained_steps"] == s["planned_steps"] for s in record["stages"])
         trained[method] = sum(s["trained_steps"] for s in record["stages"])
         result = two_stage.evaluate(two_stage.Evaluate(run=str(run), episodes=1))
-        assert 0.0 <= result["success_rate"] <= 1.0 and result["total_timesteps"] == trained[method]
-        if method != "monolithic":
-            assert result["grasp_rate"] in (0.0, 1.0)
+        assert json.loads((run / "evaluation.json").read_text()) == result
+        assert result["episodes"] == 1 and result["total_timesteps"] == trained[method]
+        assert ("grasp_rate" in result) == (method != "monolithic")
     assert set(trained.values()) == {256}
     # a finished run is not trained again
     latest = tmp_path / "BottleCap-v1__asymdex__1" / "interaction" / "checkpoints" / "latest.pt"
     mtime = latest.stat().st_mtime
     two_stage.train(two_stage.Train(config=config, method="asymdex", total_timesteps=256, num_envs=1, num_steps=16, runs_dir=str(tmp_path)))
     assert latest.stat().st_mtime == mtime
+
+
+class _ScriptedGrasp:
+    """Stands in for a trained grasp policy: the annotation's scripted closing, as finger-target actions."""
+
+    def __init__(self, env_id, role):
+        from asymdex_ms.grasp.pregrasp import load_pregrasps
+
+        env = gym.make(env_id, start="table", phase="grasp", grasp_roles=role, num_envs=1, sim_backend="cpu")
+        u = env.unwrapped
+        self.role, self.step = role, 0
+        annotation = load_pregrasps(u.grasp_name)[role]
+        names = getattr(u, role).action_joint_names
+        start = torch.tensor([[annotation.fingers.get(j, 0.0) for j in names]])
+        closed = torch.tensor([[annotation.close.get(j, 0.0) for j in names]])
+        self.actions = [
+            u.grasp_action({role: start + min(1.0, (k + 1) / acquisition.CLOSE_STEPS) * (closed - start)})
+            for k in range(acquisition.GRASP_STEPS)
+        ]
+        env.close()
+
+    def act(self, obs, deterministic=True):
+        self.step += 1
+        return self.actions[(self.step - 1) % acquisition.GRASP_STEPS]
+
+
+class _StillInteraction(torch.nn.Module):
+    """Stands in for an interaction policy: zero actions (hold every target)."""
+
+    def __init__(self, obs_dim, act_dim):
+        super().__init__()
+        self.obs_rms = ppo.RunningMeanStd(obs_dim)
+        self.act_dim = act_dim
+
+    def act(self, obs, deterministic=True):
+        return torch.zeros(len(obs), self.act_dim)
+
+
+def test_pipeline_switches_on_a_firm_grasp_then_runs_the_interaction_policy():
+    in_hand = gym.make("BottleCap-v1", space="asymdex", num_envs=1, sim_backend="cpu")
+    obs_dim, act_dim = in_hand.observation_space.shape[-1], in_hand.action_space.shape[-1]
+    in_hand.close()
+    grasp = {"facilitating": _ScriptedGrasp("BottleCap-v1", "facilitating")}
+    kwargs = dict(space="asymdex")
+    result = two_stage.run_pipeline("BottleCap-v1", grasp, _StillInteraction(obs_dim, act_dim), kwargs, episodes=2, seed=0)
+    assert result["grasp_rate"] > 0  # the scripted closing holds (the switch fires on 7 of 8 seeds tried)
+    assert result["success_rate"] == 0.0  # a still dominant hand does not take the cap off
+    with pytest.raises(ValueError, match="interaction policy takes"):
+        two_stage.run_pipeline("BottleCap-v1", grasp, _StillInteraction(obs_dim + 1, act_dim), kwargs, episodes=1, seed=0)
+    with pytest.raises(ValueError, match="grasps with"):
+        two_stage.run_pipeline("BottleCap-v1", {}, _StillInteraction(obs_dim, act_dim), kwargs, episodes=1, seed=0)

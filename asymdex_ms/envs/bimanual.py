@@ -21,7 +21,7 @@ reward. Everything else lives here once:
   ``randomize_friction``; each task sets its defaults in ``randomization_defaults``.
 - the acquisition phase (Sec. 4.4, ``asymdex_ms/grasp``): ``start="table"`` puts the objects on a table and
   the hands at their pre-grasp poses; ``phase="grasp"`` makes the env the grasp task of Appendix B (observe the
-  grasping hands' joints and objects, act on their fingers, bases lifted by a script); ``set_phase`` hands over
+  grasping hands' joints and objects, act on their fingers, bases lifted by a script); ``hand_over`` switches
   to the interaction phase mid-episode (the two-stage runner).
 """
 import inspect
@@ -34,7 +34,7 @@ import torch
 
 from mani_skill.envs.sapien_env import BaseEnv
 from mani_skill.sensors.camera import CameraConfig
-from mani_skill.utils import sapien_utils
+from mani_skill.utils import common, sapien_utils
 from mani_skill.utils.building.ground import build_ground
 from mani_skill.utils.structs.link import Link
 from mani_skill.utils.structs.pose import Pose
@@ -193,6 +193,7 @@ class BimanualEnv(GraspPhase, BaseEnv):
                 self._unreachable[role][env_idx] = False
             self._prev_action[env_idx] = 0.0
             if self.start == "table":
+                self._return_to_start_phase()
                 self.start_at_pregrasps(env_idx)
             else:
                 self.start_in_grasps(self.grasps, env_idx)
@@ -251,9 +252,8 @@ class BimanualEnv(GraspPhase, BaseEnv):
         if action.ndim == 1:
             action = action.unsqueeze(0)
         if action.shape[-1] != self.single_action_space.shape[0]:
-            raise ValueError(
-                f"action has {action.shape[-1]} entries, space {self.space.name!r} takes {self.single_action_space.shape[0]}"
-            )
+            phase = f"space {self.space.name!r}" if self.phase == "interact" else "the grasp phase"
+            raise ValueError(f"action has {action.shape[-1]} entries, {phase} takes {self.single_action_space.shape[0]}")
         if torch.isnan(action).any():
             raise ValueError("action contains NaN")
         action = action.clamp(-1.0, 1.0)
@@ -310,7 +310,11 @@ class BimanualEnv(GraspPhase, BaseEnv):
         if seed is not None:  # seeded resets replay the noise too
             self._noise_seed = int(np.atleast_1d(seed)[0])
             self._noise_generator = None
-        return super().reset(seed=seed, options=options)
+        obs, info = super().reset(seed=seed, options=options)
+        if self._phase_switched_back:  # a reset after hand_over is back in the grasp phase
+            self.update_obs_space(common.to_cpu_tensor(obs))
+            self._phase_switched_back = False
+        return obs, info
 
     @property
     def noise_generator(self) -> torch.Generator:

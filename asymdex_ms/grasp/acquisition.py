@@ -19,10 +19,10 @@ LIFT_CLEARANCE = 0.15  # m
 # the hand, 0 when it has slipped by alpha.
 REWARD_ALPHA, REWARD_BETA = 0.1, 10.0
 # The firm-grasp test: lift finished, object this far above where it rested, and its pose in the hand
-# changing by less than the tolerances in each of the last FIRM_STEPS steps.
+# within the tolerances of one reference pose for the last FIRM_STEPS steps (a slip of at most 1 mm per step).
 OFF_TABLE = 0.05  # m
 FIRM_STEPS = 10
-FIRM_POSITION, FIRM_ANGLE = 0.002, 0.035  # m, rad (2 mm, 2 deg) per step
+FIRM_POSITION, FIRM_ANGLE = 0.01, 0.175  # m, rad (1 cm, 10 deg)
 # A grasp-phase episode: the lift, then the firm-grasp test's window.
 GRASP_STEPS = LIFT_STEPS + FIRM_STEPS
 
@@ -58,18 +58,27 @@ def _smoothstep(t: torch.Tensor) -> torch.Tensor:
     return t * t * (3 - 2 * t)
 
 
-def lift_pose(start: tuple, goal: tuple, step: torch.Tensor) -> tuple:
-    """The base pose target at control step ``step`` (N,) of the lift from ``start`` to ``goal`` ((p, q), each
-    batched): wait ``CLOSE_STEPS``, rise by ``LIFT_CLEARANCE``, then move in a straight line and turn at a
-    constant axis to the goal (smoothstep timing in each part)."""
-    (p0, q0), (p1, q1) = start, goal
+def lift_turn(q0: torch.Tensor, q1: torch.Tensor, nominal: torch.Tensor) -> torch.Tensor:
+    """The correction (rotation vector in the turned frame) that, after the ``nominal`` turn (rotation vector in
+    the start frame), brings orientation ``q0`` to ``q1``. Turning by the nominal turn first keeps the direction
+    of a large turn (a hand rolled over by half a turn) the same in every episode; the correction is only what
+    the random start adds, the shortest way."""
+    turned = se3.quaternion_multiply(q0, se3.axis_angle_to_quaternion(nominal))
+    return se3.axis_angle(se3.quaternion_multiply(se3.quaternion_invert(turned), q1))
+
+
+def lift_pose(start: tuple, goal_p: torch.Tensor, turn: torch.Tensor, correction: torch.Tensor, step: torch.Tensor):
+    """The base pose target at control step ``step`` (N,) of the lift from ``start`` (p, q) to ``goal_p``, turning
+    by ``turn`` then ``correction`` (see ``lift_turn``): wait ``CLOSE_STEPS``, rise by ``LIFT_CLEARANCE``, then move
+    in a straight line while turning (smoothstep timing in each part)."""
+    p0, q0 = start
     step = step.float().unsqueeze(-1)
     up = torch.tensor([0.0, 0.0, LIFT_CLEARANCE], device=p0.device)
     rise = _smoothstep((step - CLOSE_STEPS) / RISE_STEPS)
     carry = _smoothstep((step - CLOSE_STEPS - RISE_STEPS) / CARRY_STEPS)
-    p = p0 + rise * up + carry * (p1 - p0 - up)
-    turn = se3.axis_angle(se3.quaternion_multiply(se3.quaternion_invert(q0), q1))
-    return p, se3.quaternion_multiply(q0, se3.axis_angle_to_quaternion(carry * turn))
+    p = p0 + rise * up + carry * (goal_p - p0 - up)
+    q = se3.quaternion_multiply(q0, se3.axis_angle_to_quaternion(carry * turn))
+    return p, se3.quaternion_multiply(q, se3.axis_angle_to_quaternion(carry * correction))
 
 
 def grasp_reward(x_obj, x_initial, u_obj, u_hand) -> torch.Tensor:

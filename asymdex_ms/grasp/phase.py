@@ -3,12 +3,13 @@
 ``start="table"``: the objects rest on a table (``table_starts``), each grasping hand open at its annotated
 pre-grasp (``annotations/``). ``phase="grasp"``: the env is the grasp task: each grasping hand's joints and
 object are observed, its finger targets are the action, a script lifts its base to where the interaction
-phase starts, and the reward is R_rel_pos + R_rel_rot. ``set_phase("interact")`` hands over to the task's own
-space mid-episode (the two-stage runner), where ``grasp_firm`` says the grasp holds.
+phase starts, and the reward is R_rel_pos + R_rel_rot. ``hand_over()`` switches to the task's own space
+mid-episode (the two-stage runner, once ``grasp_firm`` says the grasps hold) until the next reset.
 """
 import gymnasium as gym
 import numpy as np
 import torch
+from mani_skill.utils import common
 from mani_skill.utils.structs.pose import Pose
 
 from asymdex_ms.envs import se3
@@ -23,7 +24,7 @@ STARTS = ("in_hand", "table")
 PHASES = ("interact", "grasp")
 # the grasp phase's per-episode tensors (per role, in ROLES order), saved with the state
 ACQUISITION_BUFFERS = (
-    "_lift_start", "_lift_goal", "_lift_step", "_object_rest_z", "_object_in_hand_start", "_object_in_hand_prev",
+    "_lift_start", "_lift_path", "_lift_step", "_object_rest_z", "_object_in_hand_start", "_object_in_hand_reference",
     "_steady_steps",
 )  # fmt: skip
 
@@ -48,6 +49,8 @@ class GraspPhase:
             raise ValueError(f"phase must be one of {list(PHASES)}, got {phase!r}")
         if phase == "grasp" and start != "table":
             raise ValueError("phase='grasp' needs start='table' (the grasp phase acquires objects from the table)")
+        if grasp_roles is not None and start != "table":
+            raise ValueError("grasp_roles needs start='table' (the hands that grasp from the table)")
         if isinstance(grasp_roles, str):
             grasp_roles = grasp_roles.split(",")
         grasp_roles = tuple(self.table_starts) if grasp_roles is None else tuple(grasp_roles)
@@ -56,16 +59,27 @@ class GraspPhase:
                 f"grasp_roles must be some of {list(self.table_starts)} (the hands that grasp from the table), "
                 f"got {list(grasp_roles)}"
             )
-        self.start, self.phase = start, phase
+        self.start, self.phase, self._start_phase = start, phase, phase
+        self._phase_switched_back = False
         self.grasp_roles = tuple(r for r in ROLES if r in grasp_roles)
 
-    def set_phase(self, phase: str):
-        """Hand over from the grasp phase to the interaction phase (or back) without a reset: the targets the
-        grasp left are kept; the observation, the action space and the reward become the new phase's."""
-        if phase not in PHASES:
-            raise ValueError(f"phase must be one of {list(PHASES)}, got {phase!r}")
-        if self.start != "table":
-            raise ValueError("set_phase needs start='table'")
+    def hand_over(self):
+        """Switch every env from the grasp phase to the interaction phase, mid-episode: the targets the grasp
+        left are kept; the observation (and observation space), the action space, the reward and the evaluation
+        become the task's. The next reset returns to the grasp phase. Call it on the unwrapped env (wrappers
+        keep the spaces they saw)."""
+        if self.phase != "grasp":
+            raise ValueError("hand_over switches from phase='grasp' to the interaction phase; this env is not in the grasp phase")
+        self._enter_phase("interact")
+        self.update_obs_space(common.to_cpu_tensor(self.get_obs()))
+
+    def _return_to_start_phase(self):
+        """At reset, undo a ``hand_over`` (the observation space is updated once the reset's observation exists)."""
+        if self.phase != self._start_phase:
+            self._enter_phase(self._start_phase)
+            self._phase_switched_back = True
+
+    def _enter_phase(self, phase: str):
         self.phase = phase
         self._configure_phase()
         components = self.observation_components()
@@ -81,15 +95,43 @@ class GraspPhase:
         missing = [r for r in self.table_starts if r not in self.pregrasps]
         if missing:
             raise ValueError(f"no pre-grasp annotation for {missing} in asymdex_ms/grasp/annotations/{self.grasp_name}.json")
+        held_in_air = [r for r in self.grasps if r not in self.table_starts]
+        if held_in_air:
+            raise ValueError(f"{type(self).__name__}: with start='table', {held_in_air} must grasp from the table too")
         self.table = acquisition.build_table(self.scene, self.table_top, self.table_center, self.table_half_size)
+        # the turn from the nominal pre-grasp to the nominal lift goal, which every episode's lift follows
+        self._nominal_turn = {}
+        for role, on_table in self.table_starts.items():
+            _, q0 = self._pregrasp_base(role, torch.zeros(1, 3), torch.tensor(on_table.q)[None])
+            _, q1 = self._lift_goal(role, *self.hand_starts[role].nominal())
+            turn = se3.axis_angle(se3.quaternion_multiply(se3.quaternion_invert(q0), q1))
+            sign = self.pregrasps[role].turn_sign
+            if sign and torch.sign(turn[0, 2]) != sign:  # the same rotation, the other way about the fingers' axis
+                turn = turn - 2 * torch.pi * turn / turn.norm()
+            self._nominal_turn[role] = turn
+
+    def _pregrasp_base(self, role: str, obj_p: torch.Tensor, obj_q: torch.Tensor) -> tuple:
+        """The hand base pose of a role's pre-grasp around its object at (obj_p, obj_q)."""
+        rel = torch.tensor(self.pregrasps[role].object_in_base, device=obj_p.device).expand(len(obj_p), -1)
+        return se3.pose_mul(obj_p, obj_q, *se3.pose_inv(rel[:, :3], rel[:, 3:]))
+
+    def _lift_goal(self, role: str, start_p: torch.Tensor, start_q: torch.Tensor) -> tuple:
+        """Where the lift takes a hand base: the in-hand start's base (start_p, start_q), moved so that the
+        pre-grasp's hold on the object puts it where the in-hand grasp holds it."""
+        b, device = len(start_p), start_p.device
+        held = torch.tensor(self.grasps[role].object_in_base, device=device).expand(b, -1)
+        rel = torch.tensor(self.pregrasps[role].object_in_base, device=device).expand(b, -1)
+        obj = se3.pose_mul(start_p, start_q, held[:, :3], held[:, 3:])
+        return se3.pose_mul(*obj, *se3.pose_inv(rel[:, :3], rel[:, 3:]))
 
     def _allocate_acquisition_buffers(self):
         n = self.num_envs
         with torch.device(self.device):
-            self._lift_start, self._lift_goal = torch.zeros(n, 2, 7), torch.zeros(n, 2, 7)
+            # per role: the base's start pose (p, q); its goal position, nominal turn and correction (3 + 3 + 3)
+            self._lift_start, self._lift_path = torch.zeros(n, 2, 7), torch.zeros(n, 2, 9)
             self._lift_step = torch.zeros(n, dtype=torch.int32)
             self._object_rest_z = torch.zeros(n, 2)
-            self._object_in_hand_start, self._object_in_hand_prev = torch.zeros(n, 2, 7), torch.zeros(n, 2, 7)
+            self._object_in_hand_start, self._object_in_hand_reference = torch.zeros(n, 2, 7), torch.zeros(n, 2, 7)
             self._steady_steps = torch.zeros(n, 2, dtype=torch.int32)
 
     def start_at_pregrasps(self, env_idx: torch.Tensor):
@@ -103,26 +145,21 @@ class GraspPhase:
                 if role not in self.table_starts:  # a hand with nothing to grasp starts open where it always does
                     self._set_hand(role, env_idx, self._open_qpos[role], {})
                     continue
-                pre = self.pregrasps[role]
+                fingers = self.pregrasps[role].fingers
                 obj_p, obj_q = self.table_starts[role].sample(b, self.table_top)
                 place_at_rest(getattr(self, f"{role}_object"), Pose.create_from_pq(obj_p, obj_q))
-                rel = torch.tensor(pre.object_in_base)
-                rel_p, rel_q = rel[:3].expand(b, -1), rel[3:].expand(b, -1)
-                p, q = se3.pose_mul(obj_p, obj_q, *se3.pose_inv(rel_p, rel_q))
-                root, p, q = agent.root_qpos_for_start((p, q))
+                root, p, q = agent.root_qpos_for_start(self._pregrasp_base(role, obj_p, obj_q))
                 self._base_joint_target[role][env_idx] = root
                 self._base_target[role][0][env_idx], self._base_target[role][1][env_idx] = p, q
-                self._set_hand(role, env_idx, {**self._open_qpos[role], **pre.fingers}, pre.fingers)
-                # lift goal: the in-hand start's base, moved so that this grasp holds the object where the
-                # in-hand grasp would
-                start_p, start_q = self.hand_starts[role].sample(b)
-                held = torch.tensor(self.grasps[role].object_in_base).expand(b, -1)
-                goal = se3.pose_mul(*se3.pose_mul(start_p, start_q, held[:, :3], held[:, 3:]), *se3.pose_inv(rel_p, rel_q))
+                self._set_hand(role, env_idx, {**self._open_qpos[role], **fingers}, fingers)
+                goal_p, goal_q = self._lift_goal(role, *self.hand_starts[role].sample(b))
+                turn = self._nominal_turn[role].to(self.device).expand(b, -1)
                 self._lift_start[env_idx, i] = torch.cat([p, q], -1)
-                self._lift_goal[env_idx, i] = torch.cat(goal, -1)
+                self._lift_path[env_idx, i] = torch.cat([goal_p, turn, acquisition.lift_turn(q, goal_q, turn)], -1)
                 self._object_rest_z[env_idx, i] = obj_p[:, 2]
-                self._object_in_hand_start[env_idx, i] = torch.cat([rel_p, rel_q], -1)
-                self._object_in_hand_prev[env_idx, i] = torch.cat([rel_p, rel_q], -1)
+                rel = torch.tensor(self.pregrasps[role].object_in_base).expand(b, -1)
+                self._object_in_hand_start[env_idx, i] = rel
+                self._object_in_hand_reference[env_idx, i] = rel
             self._lift_step[env_idx] = 0
             self._steady_steps[env_idx] = 0
             self._place_contents(env_idx)
@@ -132,9 +169,9 @@ class GraspPhase:
         self._lift_step += 1
         for role in self.grasp_roles:
             i = ROLES.index(role)
-            start, goal = self._lift_start[:, i], self._lift_goal[:, i]
+            start, path = self._lift_start[:, i], self._lift_path[:, i]
             self._base_target[role] = acquisition.lift_pose(
-                (start[:, :3], start[:, 3:]), (goal[:, :3], goal[:, 3:]), self._lift_step
+                (start[:, :3], start[:, 3:]), path[:, :3], path[:, 3:6], path[:, 6:], self._lift_step
             )
 
     def _object_in_hand(self, role: str) -> torch.Tensor:
@@ -143,19 +180,21 @@ class GraspPhase:
         return torch.cat(relative_pose(*self._base_pose(role), obj.p, obj.q), dim=-1)
 
     def _track_grasp_steadiness(self):
-        """Count, per grasping hand, the steps in a row in which its object stayed put in the hand."""
+        """Count, per grasping hand, the steps in a row in which its object stayed within the tolerances of
+        where it was in the hand when the count began (a slow slip breaks the count too)."""
         for role in self.grasp_roles:
             i = ROLES.index(role)
-            now, prev = self._object_in_hand(role), self._object_in_hand_prev[:, i]
-            distance, angle = acquisition.pose_change(now[:, :3], now[:, 3:], prev[:, :3], prev[:, 3:])
+            now, ref = self._object_in_hand(role), self._object_in_hand_reference[:, i]
+            distance, angle = acquisition.pose_change(now[:, :3], now[:, 3:], ref[:, :3], ref[:, 3:])
             steady = (distance < acquisition.FIRM_POSITION) & (angle < acquisition.FIRM_ANGLE)
             self._steady_steps[:, i] = torch.where(steady, self._steady_steps[:, i] + 1, 0)
-            self._object_in_hand_prev[:, i] = now
+            self._object_in_hand_reference[:, i] = torch.where(steady.unsqueeze(-1), ref, now)
 
     def grasp_firm(self) -> torch.Tensor:
         """(N, len(grasp_roles)) the firm-grasp test that switches to the interaction phase: the lift has
-        finished, the object is ``OFF_TABLE`` above where it rested, and its pose in the hand has changed by
-        less than 2 mm and 2 deg in each of the last ``FIRM_STEPS`` steps."""
+        finished, the object is ``OFF_TABLE`` above where it rested, and its pose in the hand has stayed within
+        1 cm and 10 deg of one pose for the last ``FIRM_STEPS`` steps. It is the grasp phase's test: after ``hand_over`` it
+        keeps its last value."""
         firm = []
         for role in self.grasp_roles:
             i = ROLES.index(role)

@@ -1,11 +1,14 @@
 """Pre-grasp annotations (PGDM): where a hand starts relative to an object it must grasp from the table.
 
-One file per task, ``annotations/<task module>.json``: role -> {object_in_base, fingers, close}.
+One file per task, ``annotations/<task module>.json``: role -> {object_in_base, fingers, close[, turn_sign]}.
 
 - ``object_in_base``: the object's pose (p, q wxyz) in the hand base frame at the pre-grasp;
 - ``fingers``: hand joint -> position at the pre-grasp (joints not named are open);
 - ``close``: actuated joint -> target, a scripted closing (``close_and_lift``). The learned grasp does not
-  use it; it checks that the annotation and the physics allow a grasp that survives the lift.
+  use it; it checks that the annotation and the physics allow a grasp that survives the lift;
+- ``turn_sign`` (optional, +1 or -1): which way the lift turns the hand about its fingers' axis when the turn
+  to the interaction start is close to half a turn (a hand rolled from palm down to palm up); without it, the
+  shorter way. One way can hold an object that the other drops.
 
 ``python -m asymdex_ms.grasp.show --env-id BlockInCup-v1`` renders an image per annotation.
 """
@@ -25,6 +28,7 @@ class PreGrasp:
     object_in_base: list
     fingers: dict
     close: dict
+    turn_sign: int = 0
 
 
 def annotation_file(name: str) -> Path:

@@ -42,7 +42,7 @@ class Stage:
     name: str
     kind: str
     timesteps: int
-    space: str = "asymdex"
+    space: Optional[str] = None  # the space of an interaction or monolithic stage (the grasp phase has its own)
     env_kwargs: dict = field(default_factory=dict)
 
 
@@ -52,6 +52,10 @@ def load_config(path: str) -> dict:
         for stage in stages:
             if stage["kind"] not in STAGE_KINDS:
                 raise ValueError(f"{path}: stage kind must be one of {list(STAGE_KINDS)}, got {stage['kind']!r}")
+            if stage["kind"] == "grasp" and stage.get("grasp_roles") not in ("dominant", "facilitating"):
+                raise ValueError(f"{path}: a grasp stage trains one hand: grasp_roles 'dominant' or 'facilitating'")
+            if stage["kind"] != "grasp" and stage.get("space") not in ("sym", "asym", "rel", "asymdex"):
+                raise ValueError(f"{path}: a {stage['kind']} stage needs a space: sym, asym, rel or asymdex")
         if abs(sum(s["share"] for s in stages) - 1.0) > 1e-9:
             raise ValueError(f"{path}: the shares of {method!r} must add up to 1")
     return config
@@ -67,9 +71,10 @@ def plan(config: dict, method: str, total_timesteps: int, batch_size: int) -> li
     stages, used = [], 0
     specs = config["methods"][method]
     for i, spec in enumerate(specs):
-        n = batches - used if i == len(specs) - 1 else max(1, int(spec["share"] * batches))
+        later = len(specs) - 1 - i  # each later stage keeps at least one batch
+        n = batches - used if later == 0 else min(max(1, int(spec["share"] * batches)), batches - used - later)
         used += n
-        env_kwargs, space = {}, spec.get("space", "asymdex")
+        env_kwargs, space = {}, spec.get("space")
         if spec["kind"] == "grasp":
             env_kwargs = dict(start="table", phase="grasp", grasp_roles=spec["grasp_roles"])
             name = f"grasp_{spec['grasp_roles']}"
@@ -117,14 +122,17 @@ def train(cfg: Train) -> Path:
     for stage in stages:
         stage_dir = run_dir / stage.name
         args = ppo.Args(
-            env_id=config["env_id"], space=stage.space, env_kwargs=stage.env_kwargs, total_timesteps=stage.timesteps,
+            env_id=config["env_id"], space=stage.space or "asymdex", env_kwargs=stage.env_kwargs, total_timesteps=stage.timesteps,
             num_envs=num_envs, num_steps=cfg.num_steps, seed=cfg.seed, exp_name=stage.name, runs_dir=str(run_dir),
         )  # fmt: skip
         latest = stage_dir / "checkpoints" / "latest.pt"
         done = latest.exists() and torch.load(latest, weights_only=False)["global_step"] >= stage.timesteps
         if not done:
-            ppo.train(ppo.Args(resume=str(stage_dir)) if latest.exists() else args)
+            ppo.train(ppo.Args(resume=str(stage_dir), total_timesteps=stage.timesteps) if latest.exists() else args)
         trained = torch.load(latest, weights_only=False)["global_step"]
+        if trained < stage.timesteps:  # the trainer was interrupted (Ctrl-C): stop here, rerun to resume
+            raise KeyboardInterrupt(f"stage {stage.name} stopped after {trained} of {stage.timesteps} steps; "
+                                    "run the same command again to resume it")  # fmt: skip
         record["stages"].append(dict(name=stage.name, kind=stage.kind, space=stage.space, env_kwargs=stage.env_kwargs,
                                      planned_steps=stage.timesteps, trained_steps=trained))  # fmt: skip
         (run_dir / "stages.json").write_text(json.dumps(record, indent=1))
@@ -138,13 +146,20 @@ def load_agent(checkpoint: Path) -> ppo.Agent:
     return agent.eval()
 
 
-def run_pipeline(env_id: str, grasp_agents: dict, interaction_agent, space: str, episodes: int, seed: int) -> dict:
+def run_pipeline(env_id: str, grasp_agents: dict, interaction_agent, interaction_kwargs: dict, episodes: int, seed: int) -> dict:
     """Episodes from the table: grasp policies, the firm-grasp switch, then the interaction policy (CPU sim,
-    one env). Returns the grasp (switch) rate, the pipeline success rate and its standard error."""
-    env = gym.make(env_id, start="table", phase="grasp", space=space, num_envs=1, sim_backend="cpu", obs_mode="state")
+    one env; ``interaction_kwargs``: the env kwargs the interaction policy trained with, e.g. its space).
+    Returns the grasp (switch) rate, the pipeline success rate and its standard error."""
+    kwargs = dict(interaction_kwargs, start="table", phase="grasp", num_envs=1, sim_backend="cpu", obs_mode="state")
+    env = gym.make(env_id, **kwargs)
     u = env.unwrapped
     if set(grasp_agents) != set(u.grasp_roles):
         raise ValueError(f"{env_id} grasps with {list(u.grasp_roles)}; got grasp policies for {sorted(grasp_agents)}")
+    u.reset(seed=seed)
+    u.hand_over()  # check, before any episode, that the interaction policy fits the interaction phase
+    if u.get_obs().shape[-1] != interaction_agent.obs_rms.mean.shape[0]:
+        raise ValueError(f"the interaction policy takes {interaction_agent.obs_rms.mean.shape[0]} observations; "
+                         f"{env_id} with {interaction_kwargs} gives {u.get_obs().shape[-1]}")  # fmt: skip
     task_steps = gym.spec(env_id).max_episode_steps
     switched, succeeded = [], []
     for episode in range(episodes):
@@ -156,17 +171,13 @@ def run_pipeline(env_id: str, grasp_agents: dict, interaction_agent, space: str,
             firm = bool(u.grasp_firm().all())
             success = False
             if firm:
-                u.set_phase("interact")
+                u.hand_over()
                 obs = u.get_obs()
-                if obs.shape[-1] != interaction_agent.obs_rms.mean.shape[0]:
-                    raise ValueError(f"the interaction policy takes {interaction_agent.obs_rms.mean.shape[0]} "
-                                     f"observations; {env_id} in space {space!r} gives {obs.shape[-1]}")  # fmt: skip
                 for _ in range(task_steps):
                     obs, _, terminated, _, info = u.step(interaction_agent.act(obs, deterministic=True))
                     success |= bool(info["success"].any())
                     if terminated.any():
                         break
-                u.set_phase("grasp")
         switched.append(firm)
         succeeded.append(success)
     env.close()
@@ -190,10 +201,10 @@ def evaluate(cfg: Evaluate) -> dict:
         result = ppo.evaluate(args, load_agent(checkpoint(stages["monolithic"])), cfg.episodes)
     else:
         grasps = {s["env_kwargs"]["grasp_roles"]: load_agent(checkpoint(s)) for s in record["stages"] if s["kind"] == "grasp"}
-        interaction = stages["interaction"]
-        result = run_pipeline(
-            record["env_id"], grasps, load_agent(checkpoint(interaction)), interaction["space"], cfg.episodes, cfg.seed
-        )
+        state = torch.load(checkpoint(stages["interaction"]), weights_only=False)
+        trained_with = ppo._env_kwargs(ppo.Args(**ppo._saved_args(state["config"])))  # space, alpha, env kwargs
+        interaction = load_agent(checkpoint(stages["interaction"]))
+        result = run_pipeline(record["env_id"], grasps, interaction, trained_with, cfg.episodes, cfg.seed)
     result = dict(method=record["method"], env_id=record["env_id"], total_timesteps=record["total_timesteps"], **result)
     (run_dir / "evaluation.json").write_text(json.dumps(result, indent=1))
     return result
