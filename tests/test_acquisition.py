@@ -1,4 +1,6 @@
 """The acquisition phase: the tabletop start, the pre-grasp annotations, the grasp env and the firm-grasp switch."""
+import json
+
 import gymnasium as gym
 import pytest
 import torch
@@ -80,7 +82,11 @@ def test_switch_waits_for_the_lift_and_a_steady_grasp(env_factory):
     u = env.unwrapped
     env.reset(seed=1)
     before_end = []
-    close_and_lift(env, on_step=lambda step: before_end.append(bool(u.grasp_firm().any())) if step < acquisition.LIFT_STEPS - 1 else None)
+    def record(step):
+        if step < acquisition.LIFT_STEPS - 1:
+            before_end.append(bool(u.grasp_firm().any()))
+
+    close_and_lift(env, on_step=record)
     assert not any(before_end), "the switch fired before the lift had finished"
     assert u.grasp_firm().all()
     # open the hand: the bottle drops, so its pose in the hand changes and the switch goes off
@@ -208,7 +214,7 @@ def test_hand_over_switches_to_the_interaction_space_until_reset(env_factory):
         ("BlockInCup-v1", dict(start="shelf"), r"start must be one of \['in_hand', 'table'\]"),
         ("BlockInCup-v1", dict(phase="grasp"), "needs start='table'"),
         ("BlockInCup-v1", dict(phase="lift"), r"phase must be one of \['interact', 'grasp'\]"),
-        ("BottleCap-v1", dict(start="table", phase="grasp", grasp_roles="dominant"), r"grasp_roles must be some of \['facilitating'\]"),
+        ("BottleCap-v1", dict(start="table", grasp_roles="dominant"), r"grasp_roles must be some of \['facilitating'\]"),
         ("BottleCap-v1", dict(grasp_roles="facilitating"), "grasp_roles needs start='table'"),
     ],
 )
@@ -228,3 +234,30 @@ def test_grasp_actions_are_finger_targets(env_factory):
         assert torch.allclose(u._finger_target["facilitating"][0], expected, atol=1e-6)
     target = low + 0.3 * (high - low)
     assert torch.allclose(u.grasp_action(dict(facilitating=target[None])), torch.full((1, len(low)), -0.4), atol=1e-6)
+
+
+def test_show_renders_an_image_per_annotation(tmp_path):
+    import imageio.v2 as imageio
+
+    from asymdex_ms.grasp import show
+
+    (path,) = show.show(show.Args(env_id="BottleCap-v1", out_dir=tmp_path))
+    image = imageio.imread(path)
+    assert image.shape == (512, 1024, 3)
+    left, right = image[:, :512].astype(float), image[:, 512:].astype(float)
+    assert left.std() > 10 and abs(left - right).mean() > 1  # a scene, and the lift changed it
+    with pytest.raises(ValueError, match="no tabletop start"):
+        show.show(show.Args(env_id="Stack-v1", out_dir=tmp_path))
+
+
+def test_search_keeps_the_best_candidate(tmp_path):
+    from asymdex_ms.grasp import search
+
+    out = search.search(search.Args(env_id="BottleCap-v1", candidates=2, seeds=1, out=tmp_path / "s.json"))
+    saved = json.loads((tmp_path / "s.json").read_text())
+    assert saved == out and saved["seeds"] == 1
+    # candidate 0 is the stored annotation, so the best is at least as good as the stored one
+    env = gym.make("BottleCap-v1", start="table", phase="grasp", num_envs=1, sim_backend="cpu")
+    stored = search.score(env, "facilitating", load_pregrasps("bottle_cap")["facilitating"], 1)
+    env.close()
+    assert (saved["firm"], saved["lowest_lift"]) >= stored

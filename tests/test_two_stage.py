@@ -62,10 +62,10 @@ def test_each_method_trains_its_budget_and_evaluates_from_the_table(tmp_path):
     """A short CPU run of every BottleCap-v1 method: the trained steps add up to the same total, and the
     pipeline evaluation runs grasp -> switch -> interaction (or the monolithic policy) from the table."""
     config = str(CONFIGS[1])
+    small = dict(total_timesteps=256, num_envs=1, num_steps=16, runs_dir=str(tmp_path))
     trained = {}
     for method in ("asymdex", "2-stage-sym", "monolithic"):
-        cfg = two_stage.Train(config=config, method=method, total_timesteps=256, num_envs=1, num_steps=16, runs_dir=str(tmp_path))
-        run = two_stage.train(cfg)
+        run = two_stage.train(two_stage.Train(config=config, method=method, **small))
         record = json.loads((run / "stages.json").read_text())
         assert all(s["trained_steps"] == s["planned_steps"] for s in record["stages"])
         trained[method] = sum(s["trained_steps"] for s in record["stages"])
@@ -77,7 +77,7 @@ def test_each_method_trains_its_budget_and_evaluates_from_the_table(tmp_path):
     # a finished run is not trained again
     latest = tmp_path / "BottleCap-v1__asymdex__1" / "interaction" / "checkpoints" / "latest.pt"
     mtime = latest.stat().st_mtime
-    two_stage.train(two_stage.Train(config=config, method="asymdex", total_timesteps=256, num_envs=1, num_steps=16, runs_dir=str(tmp_path)))
+    two_stage.train(two_stage.Train(config=config, method="asymdex", **small))
     assert latest.stat().st_mtime == mtime
 
 
@@ -130,3 +130,13 @@ def test_pipeline_switches_on_a_firm_grasp_then_runs_the_interaction_policy():
         two_stage.run_pipeline("BottleCap-v1", grasp, _StillInteraction(obs_dim + 1, act_dim), kwargs, episodes=1, seed=0)
     with pytest.raises(ValueError, match="grasps with"):
         two_stage.run_pipeline("BottleCap-v1", {}, _StillInteraction(obs_dim, act_dim), kwargs, episodes=1, seed=0)
+
+
+def test_stage_ppo_arguments_reach_the_trainer(tmp_path):
+    config = two_stage.load_config(str(CONFIGS[1]))
+    (grasp, _) = two_stage.plan(config, "asymdex", 10**6, 1000)
+    assert grasp.ppo == {"init_log_std": -2.0}  # finger-target actions explore with a smaller std
+    bad = dict(config, methods=dict(asymdex=[dict(kind="interaction", space="asymdex", share=1.0, ppo=dict(lr=1))]))
+    (tmp_path / "bad.json").write_text(json.dumps(bad))
+    with pytest.raises(ValueError, match=r"unknown PPO arguments \['lr'\]"):
+        two_stage.load_config(str(tmp_path / "bad.json"))

@@ -69,7 +69,7 @@ class GraspPhase:
         become the task's. The next reset returns to the grasp phase. Call it on the unwrapped env (wrappers
         keep the spaces they saw)."""
         if self.phase != "grasp":
-            raise ValueError("hand_over switches from phase='grasp' to the interaction phase; this env is not in the grasp phase")
+            raise ValueError("hand_over switches from the grasp phase to the interaction phase; this env is not in it")
         self._enter_phase("interact")
         self.update_obs_space(common.to_cpu_tensor(self.get_obs()))
 
@@ -94,12 +94,22 @@ class GraspPhase:
         self.pregrasps = load_pregrasps(self.grasp_name)
         missing = [r for r in self.table_starts if r not in self.pregrasps]
         if missing:
-            raise ValueError(f"no pre-grasp annotation for {missing} in asymdex_ms/grasp/annotations/{self.grasp_name}.json")
+            path = f"asymdex_ms/grasp/annotations/{self.grasp_name}.json"
+            raise ValueError(f"no pre-grasp annotation for {missing} in {path}")
         held_in_air = [r for r in self.grasps if r not in self.table_starts]
         if held_in_air:
             raise ValueError(f"{type(self).__name__}: with start='table', {held_in_air} must grasp from the table too")
         self.table = acquisition.build_table(self.scene, self.table_top, self.table_center, self.table_half_size)
-        # the turn from the nominal pre-grasp to the nominal lift goal, which every episode's lift follows
+        self._compute_nominal_turns()
+
+    def set_pregrasp(self, role: str, annotation):
+        """Use another pre-grasp annotation (a ``PreGrasp``) for a role from the next reset on, e.g. while
+        searching for one (``grasp/search.py``)."""
+        self.pregrasps = {**self.pregrasps, role: annotation}
+        self._compute_nominal_turns()
+
+    def _compute_nominal_turns(self):
+        """The turn from each nominal pre-grasp to its nominal lift goal, which every episode's lift follows."""
         self._nominal_turn = {}
         for role, on_table in self.table_starts.items():
             _, q0 = self._pregrasp_base(role, torch.zeros(1, 3), torch.tensor(on_table.q)[None])
@@ -193,8 +203,8 @@ class GraspPhase:
     def grasp_firm(self) -> torch.Tensor:
         """(N, len(grasp_roles)) the firm-grasp test that switches to the interaction phase: the lift has
         finished, the object is ``OFF_TABLE`` above where it rested, and its pose in the hand has stayed within
-        1 cm and 10 deg of one pose for the last ``FIRM_STEPS`` steps. It is the grasp phase's test: after ``hand_over`` it
-        keeps its last value."""
+        1 cm and 10 deg of one pose for the last ``FIRM_STEPS`` steps. It is the grasp phase's test: after
+        ``hand_over`` it keeps its last value."""
         firm = []
         for role in self.grasp_roles:
             i = ROLES.index(role)

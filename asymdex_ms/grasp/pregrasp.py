@@ -52,11 +52,12 @@ def close_and_lift(env, on_step=None) -> torch.Tensor:
     start, closed = {}, {}
     for role in u.grasp_roles:
         agent, annotation = getattr(u, role), u.pregrasps[role]
-        joint_targets = lambda values: torch.tensor([values.get(j, 0.0) for j in agent.action_joint_names])  # noqa: E731
-        start[role], closed[role] = joint_targets(annotation.fingers), joint_targets(annotation.close)
+        names = agent.action_joint_names
+        start[role] = torch.tensor([annotation.fingers.get(j, 0.0) for j in names], device=u.device)
+        closed[role] = torch.tensor([annotation.close.get(j, 0.0) for j in names], device=u.device)
     for step in range(acquisition.GRASP_STEPS):
         share = min(1.0, (step + 1) / acquisition.CLOSE_STEPS)
-        targets = {r: (start[r] + share * (closed[r] - start[r])).to(u.device).expand(u.num_envs, -1) for r in u.grasp_roles}
+        targets = {r: (start[r] + share * (closed[r] - start[r])).expand(u.num_envs, -1) for r in u.grasp_roles}
         env.step(u.grasp_action(targets))
         if on_step:
             on_step(step)

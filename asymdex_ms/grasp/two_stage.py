@@ -5,6 +5,8 @@ A config (``baselines/two_stage/<env-id>.json``) gives the total budget and, per
 shares of it:
 
 - ``grasp``: a grasp policy for one hand (``grasp_roles``), in the env's grasp phase (Appendix B);
+  its actions are finger targets, so it explores with a smaller initial std (``"ppo": {"init_log_std": -2.0}``:
+  a stage may set any PPO argument that way);
 - ``interaction``: the interaction policy in a space (``space``), trained from the in-hand start, which is
   where the grasp phase's scripted lift brings the objects;
 - ``monolithic``: one policy from the table, with the task reward only (hands start at their pre-grasps).
@@ -44,6 +46,7 @@ class Stage:
     timesteps: int
     space: Optional[str] = None  # the space of an interaction or monolithic stage (the grasp phase has its own)
     env_kwargs: dict = field(default_factory=dict)
+    ppo: dict = field(default_factory=dict)  # PPO arguments of this stage that differ from the trainer's defaults
 
 
 def load_config(path: str) -> dict:
@@ -56,6 +59,9 @@ def load_config(path: str) -> dict:
                 raise ValueError(f"{path}: a grasp stage trains one hand: grasp_roles 'dominant' or 'facilitating'")
             if stage["kind"] != "grasp" and stage.get("space") not in ("sym", "asym", "rel", "asymdex"):
                 raise ValueError(f"{path}: a {stage['kind']} stage needs a space: sym, asym, rel or asymdex")
+            unknown = sorted(set(stage.get("ppo", {})) - set(ppo.Args.__dataclass_fields__))
+            if unknown:
+                raise ValueError(f"{path}: unknown PPO arguments {unknown}")
         if abs(sum(s["share"] for s in stages) - 1.0) > 1e-9:
             raise ValueError(f"{path}: the shares of {method!r} must add up to 1")
     return config
@@ -84,7 +90,7 @@ def plan(config: dict, method: str, total_timesteps: int, batch_size: int) -> li
             name = "monolithic"
         else:
             name = "interaction"
-        stages.append(Stage(name, spec["kind"], n * batch_size, space, env_kwargs))
+        stages.append(Stage(name, spec["kind"], n * batch_size, space, env_kwargs, spec.get("ppo", {})))
     return stages
 
 
@@ -113,17 +119,19 @@ class Evaluate:
 
 def train(cfg: Train) -> Path:
     config = load_config(cfg.config)
-    total = cfg.total_timesteps or config["total_timesteps"]
-    gpu, num_envs, _ = ppo._resolve(ppo.Args(num_envs=cfg.num_envs))
-    stages = plan(config, cfg.method, total, num_envs * cfg.num_steps)
+    budget = cfg.total_timesteps or config["total_timesteps"]
+    _, num_envs, _ = ppo._resolve(ppo.Args(num_envs=cfg.num_envs))
+    stages = plan(config, cfg.method, budget, num_envs * cfg.num_steps)
     run_dir = Path(cfg.runs_dir) / f"{config['env_id']}__{cfg.method}__{cfg.seed}"
     run_dir.mkdir(parents=True, exist_ok=True)
-    record = dict(env_id=config["env_id"], method=cfg.method, total_timesteps=sum(s.timesteps for s in stages), stages=[])
+    total = sum(s.timesteps for s in stages)  # the budget in whole batches
+    record = dict(env_id=config["env_id"], method=cfg.method, total_timesteps=total, stages=[])
     for stage in stages:
         stage_dir = run_dir / stage.name
         args = ppo.Args(
-            env_id=config["env_id"], space=stage.space or "asymdex", env_kwargs=stage.env_kwargs, total_timesteps=stage.timesteps,
-            num_envs=num_envs, num_steps=cfg.num_steps, seed=cfg.seed, exp_name=stage.name, runs_dir=str(run_dir),
+            env_id=config["env_id"], space=stage.space or "asymdex", env_kwargs=stage.env_kwargs,
+            total_timesteps=stage.timesteps, num_envs=num_envs, num_steps=cfg.num_steps, seed=cfg.seed,
+            exp_name=stage.name, runs_dir=str(run_dir), **stage.ppo,
         )  # fmt: skip
         latest = stage_dir / "checkpoints" / "latest.pt"
         done = latest.exists() and torch.load(latest, weights_only=False)["global_step"] >= stage.timesteps
@@ -146,7 +154,7 @@ def load_agent(checkpoint: Path) -> ppo.Agent:
     return agent.eval()
 
 
-def run_pipeline(env_id: str, grasp_agents: dict, interaction_agent, interaction_kwargs: dict, episodes: int, seed: int) -> dict:
+def run_pipeline(env_id: str, grasp_agents: dict, interaction_agent, interaction_kwargs: dict, episodes: int, seed: int):
     """Episodes from the table: grasp policies, the firm-grasp switch, then the interaction policy (CPU sim,
     one env; ``interaction_kwargs``: the env kwargs the interaction policy trained with, e.g. its space).
     Returns the grasp (switch) rate, the pipeline success rate and its standard error."""
@@ -200,7 +208,8 @@ def evaluate(cfg: Evaluate) -> dict:
         args = ppo.Args(**{**ppo._saved_args(state["config"]), "seed": cfg.seed})
         result = ppo.evaluate(args, load_agent(checkpoint(stages["monolithic"])), cfg.episodes)
     else:
-        grasps = {s["env_kwargs"]["grasp_roles"]: load_agent(checkpoint(s)) for s in record["stages"] if s["kind"] == "grasp"}
+        grasp_stages = [s for s in record["stages"] if s["kind"] == "grasp"]
+        grasps = {s["env_kwargs"]["grasp_roles"]: load_agent(checkpoint(s)) for s in grasp_stages}
         state = torch.load(checkpoint(stages["interaction"]), weights_only=False)
         trained_with = ppo._env_kwargs(ppo.Args(**ppo._saved_args(state["config"])))  # space, alpha, env kwargs
         interaction = load_agent(checkpoint(stages["interaction"]))
