@@ -199,7 +199,7 @@ def test_hand_over_switches_to_the_interaction_space_until_reset(env_factory):
     assert torch.equal(u._finger_target["facilitating"], targets[0])
     assert torch.allclose(torch.cat(u._base_target["facilitating"], -1), targets[1], atol=1e-6)
     assert "cap_off_seat" in info and not info["fail"].any()  # the task's evaluation; the bottle is held
-    with pytest.raises(ValueError, match="not in the grasp phase"):
+    with pytest.raises(ValueError, match="already in the interaction phase"):
         u.hand_over()
     obs, _ = u.reset(seed=1)  # back in the grasp phase
     assert u.phase == "grasp" and obs.shape == grasp_obs.shape

@@ -69,7 +69,7 @@ class GraspPhase:
         become the task's. The next reset returns to the grasp phase. Call it on the unwrapped env (wrappers
         keep the spaces they saw)."""
         if self.phase != "grasp":
-            raise ValueError("hand_over switches from the grasp phase to the interaction phase; this env is not in it")
+            raise ValueError("hand_over switches from the grasp phase; this env is already in the interaction phase")
         self._enter_phase("interact")
         self.update_obs_space(common.to_cpu_tensor(self.get_obs()))
 
