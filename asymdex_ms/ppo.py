@@ -422,6 +422,15 @@ def train(args: Args) -> Path:
     return run_dir
 
 
+def load_agent(checkpoint) -> tuple:
+    """(agent in eval mode, the run's Args) from a checkpoint."""
+    state = torch.load(checkpoint, weights_only=False)
+    run_args = Args(**_saved_args(state["config"]))
+    agent = Agent(state["obs_dim"], state["act_dim"], run_args)
+    agent.load_state_dict(state["agent"])
+    return agent.eval(), run_args
+
+
 def main(args: Args):
     if not args.evaluate:
         run_dir = train(args)
@@ -429,10 +438,7 @@ def main(args: Args):
         return run_dir
     if not args.checkpoint:
         raise ValueError("--evaluate needs --checkpoint FILE")
-    state = torch.load(args.checkpoint, weights_only=False)
-    run_args = Args(**_saved_args(state["config"]))
-    agent = Agent(state["obs_dim"], state["act_dim"], run_args)
-    agent.load_state_dict(state["agent"])
+    agent, run_args = load_agent(args.checkpoint)
     video = str(Path(args.checkpoint).parent.parent / "videos" / "eval.mp4") if args.capture_video else None
     result = evaluate(run_args, agent, args.num_eval_episodes, video)
     print(

@@ -378,9 +378,7 @@ class BimanualEnv(GraspPhase, BaseEnv):
         d_obj = self.dominant_object
         out["dominant_base_in_P_f"] = lambda: pose(*relative_pose(*self._P_f(), *self._base_pose("dominant")))
         out["dominant_object_in_P_f"] = lambda: pose(*relative_pose(*self._P_f(), d_obj.pose.p, d_obj.pose.q))
-        out["facilitating_object_in_facilitating_base"] = lambda: pose(
-            *relative_pose(*self._base_pose("facilitating"), *self._P_f())
-        )
+        out["facilitating_object_in_facilitating_base"] = lambda: self._object_in_hand("facilitating")
         for role in ROLES:
             out[f"{role}_grasp"] = lambda role=role: self.grasp_observation(role)
         return out

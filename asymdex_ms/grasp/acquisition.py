@@ -91,5 +91,5 @@ def grasp_reward(x_obj, x_initial, u_obj, u_hand) -> torch.Tensor:
 
 def pose_change(p, q, p_prev, q_prev) -> tuple:
     """(distance, angle) between two poses, batched."""
-    angle = torch.linalg.norm(se3.axis_angle(se3.quaternion_multiply(q, se3.quaternion_invert(q_prev))), dim=-1)
+    angle = torch.linalg.norm(se3.rotation_error(q, q_prev), dim=-1)
     return torch.linalg.norm(p - p_prev, dim=-1), angle

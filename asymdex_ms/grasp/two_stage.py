@@ -147,13 +147,6 @@ def train(cfg: Train) -> Path:
     return run_dir
 
 
-def load_agent(checkpoint: Path) -> ppo.Agent:
-    state = torch.load(checkpoint, weights_only=False)
-    agent = ppo.Agent(state["obs_dim"], state["act_dim"], ppo.Args(**ppo._saved_args(state["config"])))
-    agent.load_state_dict(state["agent"])
-    return agent.eval()
-
-
 def run_pipeline(env_id: str, grasp_agents: dict, interaction_agent, interaction_kwargs: dict, episodes: int, seed: int):
     """Episodes from the table: grasp policies, the firm-grasp switch, then the interaction policy (CPU sim,
     one env; ``interaction_kwargs``: the env kwargs the interaction policy trained with, e.g. its space).
@@ -204,15 +197,14 @@ def evaluate(cfg: Evaluate) -> dict:
     checkpoint = lambda stage: run_dir / stage["name"] / "checkpoints" / "latest.pt"  # noqa: E731
     stages = {s["kind"]: s for s in record["stages"] if s["kind"] != "grasp"}
     if "monolithic" in stages:
-        state = torch.load(checkpoint(stages["monolithic"]), weights_only=False)
-        args = ppo.Args(**{**ppo._saved_args(state["config"]), "seed": cfg.seed})
-        result = ppo.evaluate(args, load_agent(checkpoint(stages["monolithic"])), cfg.episodes)
+        agent, args = ppo.load_agent(checkpoint(stages["monolithic"]))
+        args.seed = cfg.seed
+        result = ppo.evaluate(args, agent, cfg.episodes)
     else:
         grasp_stages = [s for s in record["stages"] if s["kind"] == "grasp"]
-        grasps = {s["env_kwargs"]["grasp_roles"]: load_agent(checkpoint(s)) for s in grasp_stages}
-        state = torch.load(checkpoint(stages["interaction"]), weights_only=False)
-        trained_with = ppo._env_kwargs(ppo.Args(**ppo._saved_args(state["config"])))  # space, alpha, env kwargs
-        interaction = load_agent(checkpoint(stages["interaction"]))
+        grasps = {s["env_kwargs"]["grasp_roles"]: ppo.load_agent(checkpoint(s))[0] for s in grasp_stages}
+        interaction, interaction_args = ppo.load_agent(checkpoint(stages["interaction"]))
+        trained_with = ppo._env_kwargs(interaction_args)  # space, alpha, env kwargs
         result = run_pipeline(record["env_id"], grasps, interaction, trained_with, cfg.episodes, cfg.seed)
     result = dict(method=record["method"], env_id=record["env_id"], total_timesteps=record["total_timesteps"], **result)
     (run_dir / "evaluation.json").write_text(json.dumps(result, indent=1))
