@@ -13,18 +13,22 @@ from typing import Optional
 
 import gymnasium as gym
 import torch
-import tyro
 
 import asymdex_ms  # noqa: F401  (registers the envs)
+from asymdex_ms import cli
 from asymdex_ms.envs.spaces import SPACES
 
 
 @dataclass
 class Args:
     env_id: str = "BlockInCup-v1"
+    """an AsymDex env id (listed above)"""
     spaces: list = field(default_factory=lambda: list(SPACES))
+    """the spaces to time, of sym, asym, rel, asymdex"""
     steps: int = 300
+    """timed control steps per space"""
     seed: int = 0
+    """the episode and random-action seed"""
     json_out: Optional[str] = None
     """also write the rows as JSON to this file"""
 
@@ -57,6 +61,13 @@ def bench_space(env_id: str, space: str, steps: int, seed: int) -> dict:
 
 
 def main(args: Args) -> list:
+    if args.env_id not in cli.asymdex_env_ids():
+        raise cli.UserError(f"unknown env id {args.env_id!r}; valid: {cli.asymdex_env_ids()}")
+    unknown = sorted(set(args.spaces) - set(SPACES))
+    if unknown or args.steps < 1:
+        raise cli.UserError(f"--spaces must be some of {sorted(SPACES)} (got {unknown}) and --steps at least 1")
+    if args.json_out:
+        cli.check_writable(args.json_out)
     rows = [bench_space(args.env_id, s, args.steps, args.seed) for s in args.spaces]
     print(f"{'space':<9} {'steps/s':>8} {'PhysX share':>12}")
     for r in rows:
@@ -67,5 +78,9 @@ def main(args: Args) -> list:
     return rows
 
 
+def cli_main(argv=None):
+    return cli.run(main, Args, prog="python -m asymdex_ms.bench", description=f"{__doc__}\n{cli.env_ids_help()}", argv=argv)
+
+
 if __name__ == "__main__":
-    main(tyro.cli(Args))
+    cli_main()

@@ -8,92 +8,169 @@ clip 0.2, minibatch 8092, and a learning rate adapted to keep the policy's KL ne
 state-independent parameter.
 
 The same code runs ManiSkill's GPU sim (thousands of envs in one process) or, without a GPU, N CPU
-envs in N worker processes. A run lives in ``runs/<exp-name>/``: ``config.json``, ``progress.csv``,
-TensorBoard events, ``checkpoints/`` (written atomically), ``videos/``.
+envs in N worker processes. A run lives in ``runs/<exp-name>/``: ``config.json`` (the values the run
+uses), ``progress.csv``, TensorBoard events, ``checkpoints/`` and ``videos/``. Checkpoints are written
+atomically: ``latest.pt`` every ``--checkpoint-freq`` updates and when the run stops (finished, Ctrl-C or
+SIGTERM; never after an error, so a failed update cannot overwrite the last good one), and the last
+``--keep-checkpoints`` periodic ones as ``update_<n>.pt``. One trainer at a time holds a run dir.
 
     python -m asymdex_ms.ppo --env-id BlockInCup-v1                     # train
     python -m asymdex_ms.ppo --resume runs/BlockInCup-v1__asymdex__1    # continue a run
     python -m asymdex_ms.ppo --evaluate --checkpoint runs/.../checkpoints/latest.pt
 """
+import ast
 import csv
+import fcntl
 import json
 import os
 import random
-import signal
+import shutil
 import time
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
-from typing import Optional
+from typing import Literal, Optional
 
 import gymnasium as gym
 import numpy as np
 import torch
 import torch.nn as nn
-import tyro
 from torch.utils.tensorboard import SummaryWriter
 from tqdm import tqdm
 
 import asymdex_ms  # noqa: F401  (registers the envs)
-from asymdex_ms.vec_env import Envs
+from asymdex_ms import cli
+from asymdex_ms.cli import UserError
+from asymdex_ms.vec_env import Envs, is_maniskill
+
+DEFAULT_TIMESTEPS = 10_000_000
 
 
 @dataclass
 class Args:
     env_id: str = "BlockInCup-v1"
-    """any registered env id (ManiSkill or plain gymnasium)"""
-    space: str = "asymdex"
-    """sym | asym | rel | asymdex (passed to AsymDex envs only)"""
+    """any registered env id: an AsymDex one (listed above), a ManiSkill one, or a gymnasium one"""
+    space: Literal["sym", "asym", "rel", "asymdex"] = "asymdex"
+    """the paper's observation/action space (AsymDex envs only)"""
     alpha: Optional[float] = None
-    """Eq. 1's share of the dominant hand (AsymDex envs only; None: the env's default)"""
+    """Eq. 1's share of the dominant hand in [0, 1] (AsymDex envs only; default: the env's)"""
     exp_name: Optional[str] = None
     """run name; default <env-id>__<space>__<seed>"""
     runs_dir: str = "runs"
+    """where run dirs are made"""
     seed: int = 1
+    """seeds the agent, the envs (worker i of a CPU run: from the seed and i) and the evaluation episodes"""
     torch_deterministic: bool = True
-    sim_backend: str = "auto"
-    """auto (GPU sim if CUDA is available, else CPU) | cpu | gpu"""
+    """cuDNN's deterministic mode"""
+    sim_backend: Literal["auto", "cpu", "gpu"] = "auto"
+    """auto: ManiSkill's GPU sim if CUDA is available, else CPU envs in worker processes"""
     num_envs: Optional[int] = None
     """parallel envs; default: 2048 on the GPU sim, the number of CPU cores on the CPU"""
     total_timesteps: Optional[int] = None
-    """env steps to train for; default 10M (on --resume: the saved run's, unless given)"""
+    """env steps to train for (whole batches of num_envs x num_steps); default 10M (on --resume: the saved run's)"""
     num_steps: int = 32
     """rollout length per env per update"""
     learning_rate: float = 5e-4
+    """the initial learning rate (then adapted, see --desired-kl)"""
     desired_kl: float = 0.016
     """adaptive learning rate: /1.5 when KL > 2x this, x1.5 when KL < this/2 (0 disables)"""
     gamma: float = 0.98
+    """discount factor"""
     gae_lambda: float = 0.95
+    """GAE's lambda"""
     minibatch_size: int = 8092
     """clamped to the batch size (num_envs * num_steps) when larger"""
     update_epochs: int = 5
+    """passes over each batch"""
     clip_coef: float = 0.2
+    """PPO's clipping of the probability ratio"""
     ent_coef: float = 0.0
+    """weight of the entropy bonus"""
     vf_coef: float = 1.0
+    """weight of the value loss"""
     max_grad_norm: float = 1.0
+    """gradient norm clipping"""
     init_log_std: float = -0.5
+    """initial log standard deviation of the Gaussian policy"""
     actor_hidden: tuple = (256, 256, 128)
+    """hidden layer sizes of the actor MLP"""
     critic_hidden: tuple = (512, 512, 512)
+    """hidden layer sizes of the critic MLP"""
     checkpoint_freq: int = 20
-    """write checkpoints/latest.pt every this many updates (and at the end)"""
+    """write checkpoints/latest.pt (and a periodic copy) every this many updates; also when the run stops"""
+    keep_checkpoints: int = 3
+    """periodic checkpoints kept as checkpoints/update_<n>.pt besides latest.pt (0: none)"""
     capture_video: bool = False
-    """also record a video when evaluating"""
+    """with --evaluate: record the first episode to <run>/videos/eval.mp4"""
     resume: Optional[str] = None
     """a run directory to continue with its saved config (only --total-timesteps may be changed)"""
     evaluate: bool = False
+    """evaluate --checkpoint instead of training: deterministic episodes in one CPU env"""
     checkpoint: Optional[str] = None
-    """with --evaluate: the checkpoint to evaluate"""
+    """with --evaluate: the checkpoint file to evaluate"""
     num_eval_episodes: int = 20
+    """with --evaluate: how many episodes (seeds seed+10000, seed+10001, ...)"""
     env_kwargs: dict = field(default_factory=dict)
-    """extra kwargs for gym.make, e.g. --env-kwargs obs_mode state"""
+    """extra kwargs for gym.make as NAME VALUE pairs, e.g. --env-kwargs observation_noise False start table"""
+
+
+def check_args(args: Args):
+    """A UserError naming the flag for any value out of range, before anything starts or is written."""
+
+    def flag(name):
+        return "--" + name.replace("_", "-")
+
+    for name in ("num_steps", "minibatch_size", "update_epochs", "checkpoint_freq", "num_eval_episodes"):
+        if getattr(args, name) < 1:
+            raise UserError(f"{flag(name)} must be at least 1, got {getattr(args, name)}")
+    for name in ("num_envs", "total_timesteps"):
+        if getattr(args, name) is not None and getattr(args, name) < 1:
+            raise UserError(f"{flag(name)} must be at least 1 (or left out for the default), got {getattr(args, name)}")
+    if args.keep_checkpoints < 0:
+        raise UserError(f"--keep-checkpoints must be 0 or more, got {args.keep_checkpoints}")
+    for name, low, high in (("gamma", 0, 1), ("gae_lambda", 0, 1), ("alpha", 0, 1)):
+        value = getattr(args, name)
+        if value is not None and not low <= value <= high:
+            raise UserError(f"{flag(name)} must be in [{low}, {high}], got {value}")
+    for name in ("learning_rate", "clip_coef"):
+        if not getattr(args, name) > 0:
+            raise UserError(f"{flag(name)} must be positive, got {getattr(args, name)}")
+    if args.space not in ("sym", "asym", "rel", "asymdex"):
+        raise UserError(f"--space must be one of ['asym', 'asymdex', 'rel', 'sym'], got {args.space!r}")
+    if args.sim_backend not in ("auto", "cpu", "gpu"):
+        raise UserError(f"--sim-backend must be one of ['auto', 'cpu', 'gpu'], got {args.sim_backend!r}")
+    cli.check_env_id(args.env_id)
+
+
+def resolved(args: Args) -> Args:
+    """``args`` checked, with the defaults that depend on the machine filled in: what the run uses."""
+    check_args(args)
+    gpu = args.sim_backend == "gpu" or (args.sim_backend == "auto" and torch.cuda.is_available())
+    return replace(
+        args,
+        sim_backend="gpu" if gpu else "cpu",
+        num_envs=args.num_envs or (2048 if gpu else os.cpu_count() or 1),
+        exp_name=args.exp_name or f"{args.env_id}__{args.space}__{args.seed}",
+        total_timesteps=DEFAULT_TIMESTEPS if args.total_timesteps is None else args.total_timesteps,
+    )
 
 
 # ---------------------------------------------------------------------------------------- envs
-def _env_kwargs(args: Args) -> dict:
-    """gym.make kwargs: space/alpha only for AsymDex envs, so the trainer works for any env id."""
+def _value(text):
+    """A command-line value as Python: "False" -> False, "5" -> 5, "0.5" -> 0.5; other text stays a string."""
+    if not isinstance(text, str):
+        return text
+    try:
+        return ast.literal_eval(text)
+    except (ValueError, SyntaxError):
+        return text
+
+
+def make_env_kwargs(args: Args) -> dict:
+    """gym.make kwargs for a run: space/alpha only for AsymDex envs, so the trainer works for any env id."""
     from asymdex_ms.envs.bimanual import BimanualEnv
     from mani_skill.utils.registration import REGISTERED_ENVS
 
-    kwargs = dict(args.env_kwargs)
+    kwargs = {name: _value(value) for name, value in args.env_kwargs.items()}
     spec = REGISTERED_ENVS.get(args.env_id)
     if spec is not None and issubclass(spec.cls, BimanualEnv):
         kwargs["space"] = args.space
@@ -192,15 +269,38 @@ def atomic_save(obj, path: Path):
     os.replace(tmp, path)
 
 
+def load_checkpoint(path) -> dict:
+    """A checkpoint written by ``train``, or a UserError that names the file and what is wrong with it."""
+    path = Path(path)
+    if not path.is_file():
+        raise UserError(f"no checkpoint at {path}")
+    try:
+        state = torch.load(path, weights_only=False, map_location="cpu")
+    except Exception as error:  # torch raises many kinds for a truncated or foreign file
+        raise UserError(f"checkpoint {path} is damaged ({type(error).__name__}: {error})") from None
+    needed = {"agent", "optimizer", "config", "update", "global_step", "obs_dim", "act_dim"}
+    if not isinstance(state, dict) or not needed <= set(state):
+        raise UserError(f"{path} is not a checkpoint of asymdex_ms.ppo (it lacks {sorted(needed - set(state or {}))})")
+    return state
+
+
+def success_rate(successes) -> dict:
+    """The success rate of a list of episode outcomes and its standard error."""
+    s = np.asarray(successes, dtype=float)
+    se = float(s.std(ddof=1) / np.sqrt(len(s))) if len(s) > 1 else 0.0
+    return dict(success_rate=float(s.mean()), success_rate_se=se)
+
+
 # ---------------------------------------------------------------------------------------- evaluation
 def evaluate(args: Args, agent: Agent, episodes: int, video_path: Optional[str] = None) -> dict:
     """Deterministic episodes (the actor's mean) in one CPU env: the success rate (success at any
     step) with its standard error, and the mean return. Records the first episode if asked."""
-    kwargs = _env_kwargs(args)
-    maniskill = "obs_mode" in kwargs
+    kwargs = make_env_kwargs(args)
+    maniskill = is_maniskill(args.env_id)
     if maniskill:
         kwargs.update(sim_backend="cpu", num_envs=1)
     if video_path:
+        cli.check_writable(video_path)
         kwargs["render_mode"] = "rgb_array"
     env = gym.make(args.env_id, **kwargs)
     frames, successes, returns = [], [], []
@@ -223,59 +323,141 @@ def evaluate(args: Args, agent: Agent, episodes: int, video_path: Optional[str] 
     if frames:
         import imageio
 
-        Path(video_path).parent.mkdir(parents=True, exist_ok=True)
         imageio.mimwrite(video_path, frames, fps=30, macro_block_size=1)
-    s = np.asarray(successes, dtype=float)
-    return dict(
-        success_rate=float(s.mean()),
-        success_rate_se=float(s.std(ddof=1) / np.sqrt(len(s))) if len(s) > 1 else 0.0,
-        mean_return=float(np.mean(returns)),
-        episodes=episodes,
-    )
+    return dict(**success_rate(successes), mean_return=float(np.mean(returns)), episodes=episodes)
 
 
-# ---------------------------------------------------------------------------------------- training
+# ---------------------------------------------------------------------------------------- run dir
 def _saved_args(config: dict) -> dict:
     """A config.json / checkpoint config back into Args fields (JSON turns tuples into lists)."""
     return {**config, "actor_hidden": tuple(config["actor_hidden"]), "critic_hidden": tuple(config["critic_hidden"])}
 
 
-def _resolve(args: Args):
-    gpu = args.sim_backend == "gpu" or (args.sim_backend == "auto" and torch.cuda.is_available())
-    if args.sim_backend not in ("auto", "cpu", "gpu"):
-        raise ValueError(f"sim_backend must be one of ['auto', 'cpu', 'gpu'], got {args.sim_backend!r}")
-    num_envs = args.num_envs or (2048 if gpu else os.cpu_count() or 1)
-    exp_name = args.exp_name or f"{args.env_id}__{args.space}__{args.seed}"
-    return gpu, num_envs, exp_name
+def _read_config(run_dir: Path) -> Args:
+    path = run_dir / "config.json"
+    if not path.is_file():
+        raise UserError(f"--resume {run_dir}: no run there (no {path})")
+    try:
+        return Args(**_saved_args(json.loads(path.read_text())))
+    except (ValueError, TypeError, KeyError) as error:
+        raise UserError(f"{path} is damaged ({type(error).__name__}: {error})") from None
 
 
+class RunLock:
+    """An exclusive lock on a run dir, held while a trainer writes it: a second trainer is refused."""
+
+    def __init__(self, run_dir: Path):
+        self.file = open(run_dir / ".lock", "a+")
+        try:
+            fcntl.flock(self.file, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            self.file.seek(0)
+            holder = self.file.read().strip() or "?"
+            self.file.close()
+            raise UserError(f"{run_dir} is in use by another trainer (pid {holder}); wait for it to stop, or pick "
+                            "another --exp-name") from None  # fmt: skip
+        self.file.seek(0)
+        self.file.truncate()
+        self.file.write(str(os.getpid()))
+        self.file.flush()
+
+    def release(self):
+        fcntl.flock(self.file, fcntl.LOCK_UN)
+        self.file.close()
+
+
+class Logs:
+    """progress.csv and TensorBoard. A fresh run starts them anew; a resumed run drops what was logged after its
+    checkpoint (updates lost to a kill), so no update appears twice."""
+
+    fields = ["global_step", "update", "return", "success_once", "episode_length", "episodes", "kl", "lr",
+              "policy_loss", "value_loss", "steps_per_s"]  # fmt: skip
+
+    def __init__(self, run_dir: Path, update: int, global_step: int):
+        path = run_dir / "progress.csv"
+        kept = []
+        if update > 0 and path.exists():
+            kept = [row for row in csv.DictReader(open(path)) if int(row["update"]) <= update]
+        else:
+            for stale in run_dir.glob("events.out.tfevents.*"):  # a run dir with no checkpoint holds no run
+                stale.unlink()
+        self.csv_file = open(path, "w", newline="")
+        self.csv = csv.DictWriter(self.csv_file, fieldnames=self.fields)
+        self.csv.writeheader()
+        self.csv.writerows(kept)
+        self.csv_file.flush()
+        self.writer = SummaryWriter(str(run_dir), purge_step=global_step + 1 if update > 0 else None)
+
+    def write(self, row: dict, rollout_steps_per_s: float):
+        self.csv.writerow(row)
+        self.csv_file.flush()
+        for k, v in row.items():
+            if v != "" and k not in ("global_step", "update"):
+                self.writer.add_scalar(f"train/{k}", v, row["global_step"])
+        self.writer.add_scalar("train/rollout_steps_per_s", rollout_steps_per_s, row["global_step"])
+
+    def close(self):
+        self.writer.close()
+        self.csv_file.close()
+
+
+# ---------------------------------------------------------------------------------------- training
 def train(args: Args) -> Path:
-    """Train (or continue, with ``args.resume``) and return the run directory."""
-    resume_state = None
+    """Train (or continue, with ``args.resume``) and return the run directory. A run stopped by SIGINT or SIGTERM
+    saves its state and raises ``cli.Interrupted``; a failed one raises without touching its checkpoints."""
+    resume_state, lock = None, None
     if args.resume:
         run_dir = Path(args.resume)
-        saved = _saved_args(json.loads((run_dir / "config.json").read_text()))
-        args = Args(**{**saved, "resume": str(run_dir), "total_timesteps": args.total_timesteps or saved["total_timesteps"]})
-        resume_state = torch.load(run_dir / "checkpoints" / "latest.pt", weights_only=False)
-    args.total_timesteps = args.total_timesteps or 10_000_000
-    gpu, num_envs, exp_name = _resolve(args)
-    run_dir = Path(args.resume) if args.resume else Path(args.runs_dir) / exp_name
-    if not args.resume and (run_dir / "checkpoints" / "latest.pt").exists():
-        raise ValueError(f"{run_dir} already holds a run: continue it with --resume {run_dir}, or pick another --exp-name")
-    run_dir.mkdir(parents=True, exist_ok=True)
-    (run_dir / "config.json").write_text(json.dumps(asdict(args), indent=1))
+        saved = _read_config(run_dir)
+        total = saved.total_timesteps if args.total_timesteps is None else args.total_timesteps
+        args = replace(saved, resume=str(run_dir), total_timesteps=total)
+    args = resolved(args)
+    batch_size = args.num_envs * args.num_steps
+    num_updates = args.total_timesteps // batch_size
+    if num_updates < 1:
+        raise UserError(f"--total-timesteps {args.total_timesteps} is less than one batch ({args.num_envs} envs x "
+                        f"{args.num_steps} steps = {batch_size})")  # fmt: skip
+    if args.resume:
+        lock = RunLock(run_dir)
+        resume_state = load_checkpoint(run_dir / "checkpoints" / "latest.pt")
+    else:
+        run_dir = Path(args.runs_dir) / args.exp_name
+        if (run_dir / "checkpoints" / "latest.pt").exists():
+            raise UserError(f"{run_dir} already holds a run: continue it with --resume {run_dir}, or pick another --exp-name")
+        cli.check_can_make_dir(run_dir)
 
     random.seed(args.seed)
     np.random.seed(args.seed)
     torch.manual_seed(args.seed)
     torch.backends.cudnn.deterministic = args.torch_deterministic
-    envs = Envs(args.env_id, _env_kwargs(args), num_envs, gpu)
-    device = envs.device
+    envs, stopped_cleanly = None, False
+    try:
+        envs = Envs(args.env_id, make_env_kwargs(args), args.num_envs, args.sim_backend == "gpu", seed=args.seed)
+        if lock is None:  # the run dir is made (and taken) once its envs are up: a failed start leaves nothing
+            run_dir.mkdir(parents=True, exist_ok=True)
+            lock = RunLock(run_dir)
+            if (run_dir / "checkpoints" / "latest.pt").exists():
+                raise UserError(f"{run_dir} already holds a run: continue it with --resume {run_dir}")
+        if args.alpha is None:
+            args = replace(args, alpha=envs.base_attr("alpha"))
+        _train(args, envs, run_dir, resume_state, batch_size, num_updates)
+        stopped_cleanly = True
+    finally:
+        if envs is not None:  # after an interrupt, workers may be mid-step: stop them without waiting
+            envs.close(terminate=not stopped_cleanly)
+        if lock is not None:
+            lock.release()
+    return run_dir
+
+
+def _train(args: Args, envs: Envs, run_dir: Path, resume_state, batch_size: int, num_updates: int):
+    tmp = run_dir / "config.json.tmp"
+    tmp.write_text(json.dumps(asdict(args), indent=1))
+    os.replace(tmp, run_dir / "config.json")
+    num_envs, device = args.num_envs, envs.device
     agent = Agent(envs.obs_dim, envs.act_dim, args).to(device)
     optimizer = torch.optim.Adam(agent.parameters(), lr=args.learning_rate, eps=1e-5)
-    batch_size = num_envs * args.num_steps
     minibatch_size = min(args.minibatch_size, batch_size)
-    num_updates = args.total_timesteps // batch_size
     lr, update, global_step = args.learning_rate, 0, 0
     obs = envs.reset(seed=args.seed)
     ep_return = torch.zeros(num_envs, device=device)
@@ -292,8 +474,9 @@ def train(args: Args) -> Path:
         if resume_state.get("env_state") is not None:
             obs = envs.set_state(resume_state["env_state"]).to(device)
             ep_return, ep_length, ep_success = (x.to(device) for x in resume_state["episode_stats"])
+    checkpoints = run_dir / "checkpoints"
 
-    def checkpoint(with_env_state: bool):
+    def checkpoint(with_env_state: bool, periodic: bool = False):
         atomic_save(
             dict(
                 agent=agent.state_dict(), optimizer=optimizer.state_dict(), lr=lr, update=update,
@@ -304,127 +487,127 @@ def train(args: Args) -> Path:
                 episode_stats=(ep_return, ep_length, ep_success), config=asdict(args),
                 obs_dim=envs.obs_dim, act_dim=envs.act_dim,
             ),
-            run_dir / "checkpoints" / "latest.pt",
+            checkpoints / "latest.pt",
         )  # fmt: skip
+        if periodic and args.keep_checkpoints > 0:
+            copy = checkpoints / f"update_{update:06d}.pt"
+            shutil.copyfile(checkpoints / "latest.pt", copy.with_suffix(".pt.tmp"))
+            os.replace(copy.with_suffix(".pt.tmp"), copy)
+            for old in sorted(checkpoints.glob("update_*.pt"))[: -args.keep_checkpoints]:
+                old.unlink()
 
-    writer = SummaryWriter(str(run_dir))
-    csv_path = run_dir / "progress.csv"
-    fields = ["global_step", "update", "return", "success_once", "episode_length", "episodes", "kl", "lr",
-              "policy_loss", "value_loss", "steps_per_s"]  # fmt: skip
-    new_csv = not csv_path.exists()
-    csv_file = open(csv_path, "a", newline="")
-    log = csv.DictWriter(csv_file, fieldnames=fields)
-    if new_csv:
-        log.writeheader()
-
+    logs = Logs(run_dir, update, global_step)
     b_obs = torch.zeros(args.num_steps, num_envs, envs.obs_dim, device=device)
     b_actions = torch.zeros(args.num_steps, num_envs, envs.act_dim, device=device)
     b_logprobs, b_rewards, b_terminated, b_ended, b_values, b_next_values = (
         torch.zeros(args.num_steps, num_envs, device=device) for _ in range(6)
     )
-    progress = tqdm(total=num_updates, initial=update, desc=exp_name, unit="update")
-    # Ctrl-C raises KeyboardInterrupt here even if SIGINT came in ignored (e.g. a background job).
-    signal.signal(signal.SIGINT, signal.default_int_handler)
-    interrupted = False
+    print(
+        f"[ppo] {args.env_id} | space {args.space} | alpha {args.alpha} | {args.sim_backend} sim | {num_envs} envs x "
+        f"{args.num_steps} steps = {batch_size} env steps per update | {num_updates * batch_size} env steps "
+        f"({num_updates} updates" + (f", resuming after update {update}" if update else "") + f") | run dir {run_dir}",
+        flush=True,
+    )
+    progress = tqdm(total=num_updates * batch_size, initial=update * batch_size, desc=args.exp_name, unit="step")
     try:
-        while update < num_updates:
-            start = time.perf_counter()
-            finished = dict(ret=[], length=[], success=[])
-            # ---- rollout
-            for t in range(args.num_steps):
-                with torch.no_grad():
-                    dist = agent.dist(obs)
-                    action = dist.sample()
-                    b_logprobs[t] = dist.log_prob(action).sum(-1)
-                    b_values[t] = agent.value(obs)
-                b_obs[t], b_actions[t] = obs, action
-                obs, reward, terminated, truncated, done, final_obs, success = envs.step(action)
-                obs, reward, final_obs = obs.to(device), reward.to(device), final_obs.to(device)
-                with torch.no_grad():
-                    # bootstrap from the state after the step; the episode's final state if it was cut by time
-                    b_next_values[t] = agent.value(final_obs)
-                b_rewards[t], b_terminated[t], b_ended[t] = reward, terminated.to(device).float(), done.to(device).float()
-                ep_return += reward
-                ep_length += 1
-                ep_success |= success.to(device)
-                done = done.to(device)
-                if done.any():
-                    finished["ret"] += ep_return[done].tolist()
-                    finished["length"] += ep_length[done].tolist()
-                    finished["success"] += ep_success[done].float().tolist()
-                    ep_return[done], ep_length[done], ep_success[done] = 0.0, 0.0, False
-                global_step += num_envs
-            rollout_time = time.perf_counter() - start
-            # ---- GAE (time-limit truncations bootstrap from next_values; terminations do not)
-            advantages, returns = compute_gae(
-                b_rewards, b_values, b_terminated, b_ended, b_next_values, args.gamma, args.gae_lambda
-            )
-            agent.obs_rms.update(b_obs.view(-1, envs.obs_dim))
-            flat = dict(
-                obs=b_obs.view(-1, envs.obs_dim), actions=b_actions.view(-1, envs.act_dim),
-                logprobs=b_logprobs.view(-1), advantages=advantages.view(-1), returns=returns.view(-1),
-            )  # fmt: skip
-            # ---- clipped update, learning rate adapted per minibatch to the measured KL
-            kls = []
-            for _ in range(args.update_epochs):
-                order = torch.randperm(batch_size, device=device)
-                for mb in order.split(minibatch_size):
-                    dist = agent.dist(flat["obs"][mb])
-                    logratio = dist.log_prob(flat["actions"][mb]).sum(-1) - flat["logprobs"][mb]
-                    ratio = logratio.exp()
+        with cli.stop_on_signals():
+            while update < num_updates:
+                start = time.perf_counter()
+                finished = dict(ret=[], length=[], success=[])
+                # ---- rollout
+                for t in range(args.num_steps):
                     with torch.no_grad():
-                        kl = ((ratio - 1) - logratio).mean().item()
-                    adv = flat["advantages"][mb]
-                    adv = (adv - adv.mean()) / (adv.std() + 1e-8) if len(mb) > 1 else adv
-                    policy_loss = torch.max(-adv * ratio, -adv * ratio.clamp(1 - args.clip_coef, 1 + args.clip_coef)).mean()
-                    value_loss = 0.5 * ((agent.value(flat["obs"][mb]) - flat["returns"][mb]) ** 2).mean()
-                    entropy = dist.entropy().sum(-1).mean()
-                    loss = policy_loss + args.vf_coef * value_loss - args.ent_coef * entropy
-                    optimizer.zero_grad()
-                    loss.backward()
-                    nn.utils.clip_grad_norm_(agent.parameters(), args.max_grad_norm)
-                    optimizer.step()
-                    lr = adapt_learning_rate(lr, kl, args.desired_kl)
-                    for group in optimizer.param_groups:
-                        group["lr"] = lr
-                    kls.append(kl)
-            update += 1
-            # ---- logging
-            row = dict(
-                global_step=global_step, update=update, kl=float(np.mean(kls)), lr=lr,
-                policy_loss=policy_loss.item(), value_loss=value_loss.item(),
-                steps_per_s=batch_size / (time.perf_counter() - start), episodes=len(finished["ret"]),
-                **{k: float(np.mean(v)) if v else "" for k, v in
-                   (("return", finished["ret"]), ("success_once", finished["success"]), ("episode_length", finished["length"]))},
-            )  # fmt: skip
-            log.writerow(row)
-            csv_file.flush()
-            for k, v in row.items():
-                if v != "" and k not in ("global_step", "update"):
-                    writer.add_scalar(f"train/{k}", v, global_step)
-            writer.add_scalar("train/rollout_steps_per_s", batch_size / rollout_time, global_step)
-            progress.set_postfix(sps=int(row["steps_per_s"]), ret=row["return"], success=row["success_once"])
-            progress.update(1)
-            if update % args.checkpoint_freq == 0:
+                        dist = agent.dist(obs)
+                        action = dist.sample()
+                        b_logprobs[t] = dist.log_prob(action).sum(-1)
+                        b_values[t] = agent.value(obs)
+                    b_obs[t], b_actions[t] = obs, action
+                    obs, reward, terminated, truncated, done, final_obs, success = envs.step(action)
+                    obs, reward, final_obs = obs.to(device), reward.to(device), final_obs.to(device)
+                    with torch.no_grad():
+                        # bootstrap from the state after the step; the episode's final state if it was cut by time
+                        b_next_values[t] = agent.value(final_obs)
+                    b_rewards[t], b_terminated[t], b_ended[t] = reward, terminated.to(device).float(), done.to(device).float()
+                    ep_return += reward
+                    ep_length += 1
+                    ep_success |= success.to(device)
+                    done = done.to(device)
+                    if done.any():
+                        finished["ret"] += ep_return[done].tolist()
+                        finished["length"] += ep_length[done].tolist()
+                        finished["success"] += ep_success[done].float().tolist()
+                        ep_return[done], ep_length[done], ep_success[done] = 0.0, 0.0, False
+                    global_step += num_envs
+                rollout_time = time.perf_counter() - start
+                # ---- GAE (time-limit truncations bootstrap from next_values; terminations do not)
+                advantages, returns = compute_gae(
+                    b_rewards, b_values, b_terminated, b_ended, b_next_values, args.gamma, args.gae_lambda
+                )
+                agent.obs_rms.update(b_obs.view(-1, envs.obs_dim))
+                flat = dict(
+                    obs=b_obs.view(-1, envs.obs_dim), actions=b_actions.view(-1, envs.act_dim),
+                    logprobs=b_logprobs.view(-1), advantages=advantages.view(-1), returns=returns.view(-1),
+                )  # fmt: skip
+                # ---- clipped update, learning rate adapted per minibatch to the measured KL
+                kls = []
+                for _ in range(args.update_epochs):
+                    order = torch.randperm(batch_size, device=device)
+                    for mb in order.split(minibatch_size):
+                        dist = agent.dist(flat["obs"][mb])
+                        logratio = dist.log_prob(flat["actions"][mb]).sum(-1) - flat["logprobs"][mb]
+                        ratio = logratio.exp()
+                        with torch.no_grad():
+                            kl = ((ratio - 1) - logratio).mean().item()
+                        adv = flat["advantages"][mb]
+                        adv = (adv - adv.mean()) / (adv.std() + 1e-8) if len(mb) > 1 else adv
+                        policy_loss = torch.max(-adv * ratio, -adv * ratio.clamp(1 - args.clip_coef, 1 + args.clip_coef)).mean()
+                        value_loss = 0.5 * ((agent.value(flat["obs"][mb]) - flat["returns"][mb]) ** 2).mean()
+                        entropy = dist.entropy().sum(-1).mean()
+                        loss = policy_loss + args.vf_coef * value_loss - args.ent_coef * entropy
+                        optimizer.zero_grad()
+                        loss.backward()
+                        grad_norm = nn.utils.clip_grad_norm_(agent.parameters(), args.max_grad_norm)
+                        if not (torch.isfinite(loss) and torch.isfinite(grad_norm)):  # before it reaches the weights
+                            raise cli.TrainingError(
+                                f"update {update + 1} has a NaN or infinite loss or gradient (check the env's rewards "
+                                f"and observations); stopped without saving: {checkpoints / 'latest.pt'} keeps the "
+                                "last good checkpoint"
+                            )
+                        optimizer.step()
+                        lr = adapt_learning_rate(lr, kl, args.desired_kl)
+                        for group in optimizer.param_groups:
+                            group["lr"] = lr
+                        kls.append(kl)
+                update += 1
+                # ---- logging
+                row = dict(
+                    global_step=global_step, update=update, kl=float(np.mean(kls)), lr=lr,
+                    policy_loss=policy_loss.item(), value_loss=value_loss.item(),
+                    steps_per_s=batch_size / (time.perf_counter() - start), episodes=len(finished["ret"]),
+                    **{k: float(np.mean(v)) if v else "" for k, v in
+                       (("return", finished["ret"]), ("success_once", finished["success"]), ("episode_length", finished["length"]))},
+                )  # fmt: skip
+                logs.write(row, batch_size / rollout_time)
+                progress.set_postfix(sps=int(row["steps_per_s"]), ret=row["return"], success=row["success_once"])
+                progress.update(batch_size)
+                if update % args.checkpoint_freq == 0:
+                    checkpoint(with_env_state=True, periodic=True)
+            if update % args.checkpoint_freq != 0:
                 checkpoint(with_env_state=True)
-    except KeyboardInterrupt:
-        interrupted = True
-        signal.signal(signal.SIGINT, signal.SIG_IGN)  # a second Ctrl-C must not break the save
-        print(f"\ninterrupted: saving the state after update {update} (resume restarts the envs)")
+    except cli.Interrupted:
+        with cli.signals_ignored():  # a second Ctrl-C must not break the save
+            # The envs are mid-rollout, so their state is not saved with the last update: resume restarts them.
+            checkpoint(with_env_state=False)
+            print(f"\ninterrupted: saved the state after update {update}; continue with --resume {run_dir}", flush=True)
+        raise
     finally:
         progress.close()
-        # After an interrupt the envs are mid-rollout, so their state is not saved with the last update.
-        checkpoint(with_env_state=not interrupted)
-        writer.close()
-        csv_file.close()
-        envs.close(terminate=interrupted)
-        signal.signal(signal.SIGINT, signal.default_int_handler)
-    return run_dir
+        logs.close()
 
 
 def load_agent(checkpoint) -> tuple:
     """(agent in eval mode, the run's Args) from a checkpoint."""
-    state = torch.load(checkpoint, weights_only=False)
+    state = load_checkpoint(checkpoint)
     run_args = Args(**_saved_args(state["config"]))
     agent = Agent(state["obs_dim"], state["act_dim"], run_args)
     agent.load_state_dict(state["agent"])
@@ -437,7 +620,9 @@ def main(args: Args):
         print(f"run saved in {run_dir}")
         return run_dir
     if not args.checkpoint:
-        raise ValueError("--evaluate needs --checkpoint FILE")
+        raise UserError("--evaluate needs --checkpoint FILE")
+    if args.num_eval_episodes < 1:
+        raise UserError(f"--num-eval-episodes must be at least 1, got {args.num_eval_episodes}")
     agent, run_args = load_agent(args.checkpoint)
     video = str(Path(args.checkpoint).parent.parent / "videos" / "eval.mp4") if args.capture_video else None
     result = evaluate(run_args, agent, args.num_eval_episodes, video)
@@ -448,5 +633,9 @@ def main(args: Args):
     return result
 
 
+def cli_main(argv=None):
+    return cli.run(main, Args, prog="python -m asymdex_ms.ppo", description=f"{__doc__}\n{cli.env_ids_help()}", argv=argv)
+
+
 if __name__ == "__main__":
-    main(tyro.cli(Args))
+    cli_main()

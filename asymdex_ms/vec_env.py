@@ -3,11 +3,15 @@
 ``Envs`` gives both one torch interface. ``step`` auto-resets finished envs and also returns each
 finished episode's final observation (to bootstrap episodes cut by the time limit) and whether it
 succeeded. ``get_state`` / ``set_state`` capture everything an env needs to continue exactly as
-before -- its simulation state, its RNGs and its step counters -- so a resumed run repeats the
-uninterrupted one.
+before -- its simulation state, its RNGs and its step counters. What that guarantees: a restored env shows the
+same observation, ends its episode at the same step and starts every later episode in the same state as the
+original; within the episode the continuation drifts slightly, since PhysX warm-starts contacts from a cache
+that no state holds. CPU workers seed their global RNGs from the run seed and their index (ManiSkill's unseeded
+auto-resets draw from torch's), so two fresh runs with the same seed are the same.
 """
 import copy
 import functools
+import random
 import signal
 from typing import Optional
 
@@ -16,6 +20,8 @@ import numpy as np
 import torch
 
 from mani_skill.envs.utils.randomization.batched_rng import BatchedRNG
+
+from asymdex_ms import cli
 
 # What a restored env also needs to continue exactly as the original: its RNGs (auto-resets draw
 # episode seeds from them) and step counters (ManiSkill's and gymnasium's TimeLimit).
@@ -28,6 +34,13 @@ def _time_limits(env):
         if isinstance(env, gym.wrappers.TimeLimit):
             yield env
         env = getattr(env, "env", None)
+
+
+def is_maniskill(env_id: str) -> bool:
+    """Whether ``env_id`` is a ManiSkill env (ours or ManiSkill's), not a plain gymnasium one."""
+    from mani_skill.utils.registration import REGISTERED_ENVS
+
+    return env_id in REGISTERED_ENVS
 
 
 class _BatchedRNGState(list):
@@ -75,8 +88,13 @@ def restore(env, state: dict):
 class _CPUEnv(gym.Wrapper):
     """One CPU env in a worker process: numpy in and out, and a settable ``env_state`` (see snapshot)."""
 
-    def __init__(self, env_id: str, kwargs: dict):
-        signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is the trainer's to handle
+    def __init__(self, env_id: str, kwargs: dict, seed: int, index: int):
+        for s in cli.STOP_SIGNALS:  # the trainer's to handle: it stops the workers
+            signal.signal(s, signal.SIG_IGN)
+        worker_seed = int(np.random.SeedSequence([seed, index]).generate_state(1)[0])
+        random.seed(worker_seed)
+        np.random.seed(worker_seed)
+        torch.manual_seed(worker_seed)
         env = gym.make(env_id, **kwargs)
         if hasattr(env.unwrapped, "get_state_dict"):
             from mani_skill.utils.wrappers.gymnasium import CPUGymWrapper
@@ -93,6 +111,10 @@ class _CPUEnv(gym.Wrapper):
     def env_state(self, state):
         self.restored_obs = np.asarray(torch.as_tensor(restore(self.env, state))).reshape(-1)
 
+    def base_attr(self, name: str):
+        """An attribute of the unwrapped env (None if it has none), e.g. the ``alpha`` it uses."""
+        return getattr(self.env.unwrapped, name, None)
+
 
 class Envs:
     """A batch of envs with one torch interface for the GPU sim and CPU worker processes.
@@ -101,7 +123,7 @@ class Envs:
     episode (for bootstrapping truncated episodes) and whether it was a success.
     """
 
-    def __init__(self, env_id: str, kwargs: dict, num_envs: int, gpu: bool):
+    def __init__(self, env_id: str, kwargs: dict, num_envs: int, gpu: bool, seed: int = 0):
         self.gpu = gpu
         if gpu:
             from mani_skill.vector.wrappers.gymnasium import ManiSkillVectorEnv
@@ -110,9 +132,9 @@ class Envs:
             self.envs = ManiSkillVectorEnv(env, num_envs, auto_reset=True, ignore_terminations=False)
             self.device = self.envs.device
         else:
-            if "obs_mode" in kwargs:  # a ManiSkill env
+            if is_maniskill(env_id):
                 kwargs = dict(kwargs, sim_backend="cpu")
-            fns = [functools.partial(_CPUEnv, env_id, kwargs) for _ in range(num_envs)]
+            fns = [functools.partial(_CPUEnv, env_id, kwargs, seed, i) for i in range(num_envs)]
             # "spawn": a forked child would inherit the parent's SAPIEN/Vulkan state and can hang.
             self.envs = gym.vector.AsyncVectorEnv(
                 fns, context="spawn", autoreset_mode=gym.vector.AutoresetMode.SAME_STEP
@@ -148,6 +170,12 @@ class Envs:
                     success[i] = bool(info["final_info"].get("success", np.zeros(self.num_envs))[i])
         return obs, reward, terminated, truncated, done, final_obs, success
 
+    def base_attr(self, name: str):
+        """An attribute of the (first) unwrapped env, None if it has none."""
+        if self.gpu:
+            return getattr(self.envs.base_env, name, None)
+        return self.envs.call("base_attr", name)[0]
+
     def get_state(self):
         """The envs' states (None if they cannot expose them); the trainer saves it with a checkpoint."""
         if self.gpu:
@@ -164,8 +192,12 @@ class Envs:
 
     def close(self, terminate: bool = False):
         """``terminate``: stop CPU workers without waiting for a pending step. A Ctrl-C can land while the
-        results are being read, and waiting for them again would then hang."""
+        results are being read, and waiting for them again would then hang. The workers ignore SIGINT and SIGTERM
+        (the trainer handles them), so they are killed."""
         if self.gpu:
             self.envs.close()
-        else:
-            self.envs.close(terminate=terminate)
+            return
+        if terminate:
+            for process in self.envs.processes:
+                process.kill()
+        self.envs.close(terminate=terminate)

@@ -34,8 +34,9 @@ def main(args: Args) -> dict:
         env_id=args.env_id, space=args.space, num_envs=args.num_envs, num_steps=args.num_steps,
         total_timesteps=args.steps, sim_backend=args.sim_backend, checkpoint_freq=10**9,
     )  # fmt: skip
-    gpu, num_envs, _ = ppo._resolve(train_args)
-    envs = Envs(args.env_id, ppo._env_kwargs(train_args), num_envs, gpu)
+    run_args = ppo.resolved(train_args)
+    num_envs = run_args.num_envs
+    envs = Envs(args.env_id, ppo.make_env_kwargs(run_args), num_envs, run_args.sim_backend == "gpu")
     envs.reset(seed=0)
     start = time.perf_counter()
     for _ in range(args.steps // num_envs):

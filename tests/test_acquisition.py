@@ -1,5 +1,6 @@
 """The acquisition phase: the tabletop start, the pre-grasp annotations, the grasp env and the firm-grasp switch."""
 import json
+import re
 
 import gymnasium as gym
 import pytest
@@ -158,7 +159,8 @@ def test_tabletop_state_round_trip(env_factory):
     env.reset(seed=3)
     u.set_state_dict(recorded[0])
     for name in ("_lift_step", "_steady_steps", "_lift_path"):
-        assert torch.equal(getattr(u, name), recorded[0]["task"][name])
+        buffer = getattr(u, name)
+        assert torch.equal(buffer.reshape(len(buffer), -1), recorded[0]["task"][name])  # saved as (N, k) rows
     hold = u.grasp_action(dict(facilitating=u._finger_target["facilitating"].clone()))
     for _ in range(acquisition.GRASP_STEPS - 1 - at):  # the steps the scripted episode had left
         env.step(hold)
@@ -250,14 +252,18 @@ def test_show_renders_an_image_per_annotation(tmp_path):
         show.show(show.Args(env_id="Stack-v1", out_dir=tmp_path))
 
 
-def test_search_keeps_the_best_candidate(tmp_path):
+def test_search_reports_the_score_of_the_candidate_it_saves(tmp_path, capsys):
     from asymdex_ms.grasp import search
+    from asymdex_ms.grasp.pregrasp import PreGrasp
 
-    out = search.search(search.Args(env_id="BottleCap-v1", candidates=2, seeds=1, out=tmp_path / "s.json"))
+    out = search.search(search.Args(env_id="BottleCap-v1", candidates=3, seeds=1, out=tmp_path / "s.json"))
     saved = json.loads((tmp_path / "s.json").read_text())
     assert saved == out and saved["seeds"] == 1
-    # candidate 0 is the stored annotation, so the best is at least as good as the stored one
+    printed = re.findall(r"candidate \d: (\d)/1 firm, lowest lift (-?[\d.]+) m", capsys.readouterr().out)
+    scores = [(int(firm), float(lift)) for firm, lift in printed]
+    assert len(scores) == 3 and (saved["firm"], round(saved["lowest_lift"], 3)) == max(scores)  # the best is kept
+    # and the saved annotation scores what the search says when it is run again
     env = gym.make("BottleCap-v1", start="table", phase="grasp", num_envs=1, sim_backend="cpu")
-    stored = search.score(env, "facilitating", load_pregrasps("bottle_cap")["facilitating"], 1)
+    again = search.score(env, "facilitating", PreGrasp(**saved["annotation"]), 1)
     env.close()
-    assert (saved["firm"], saved["lowest_lift"]) >= stored
+    assert again[0] == saved["firm"] and again[1] == pytest.approx(saved["lowest_lift"], abs=1e-6)

@@ -174,8 +174,8 @@ def test_observation_noise_has_the_papers_scale(env_factory):
     u = env.unwrapped
     joints, position, hand, turn = [], [], [], []
     for _ in range(40):
-        truth = {name: observe() for name, observe in u.observation_components().items()}
-        obs = u.get_obs()
+        truth = {name: component.observe() for name, component in u.observation_components().items()}
+        obs = u.get_obs()["extra"]
         joints.append(obs["dominant_qpos"] - truth["dominant_qpos"])
         position.append(obs["dominant_object_in_P_f"][:, :3] - truth["dominant_object_in_P_f"][:, :3])
         hand.append(obs["dominant_base_in_P_f"][:, :3] - truth["dominant_base_in_P_f"][:, :3])
@@ -188,7 +188,7 @@ def test_observation_noise_has_the_papers_scale(env_factory):
     assert 0.05 < torch.cat(turn).norm(dim=-1).mean().item() < 0.2
     clean = env_factory("BlockInCupArm-v1", obs_mode="state_dict", **NO_RANDOMIZATION)
     obs, _ = clean.reset(seed=0)
-    assert torch.equal(obs["dominant_qpos"], clean.unwrapped.observation_components()["dominant_qpos"]())
+    assert torch.equal(obs["extra"]["dominant_qpos"], clean.unwrapped.observation_components()["dominant_qpos"].observe())
 
 
 def test_action_noise_moves_the_targets(env_factory):

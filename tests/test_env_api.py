@@ -41,8 +41,9 @@ def test_state_dict_names_the_flat_state(env_factory, space):
     obs, _ = flat.reset(seed=3)
     obs_dict, _ = named.reset(seed=3)
     expected = list(SPACES[space].observation) + ["prev_action"]
-    assert list(obs_dict) == expected
-    assert torch.allclose(torch.cat(list(obs_dict.values()), dim=-1), obs)
+    assert list(obs_dict) == ["agent", "extra"] and obs_dict["agent"] == {}  # ManiSkill's layout
+    assert list(obs_dict["extra"]) == expected
+    assert torch.allclose(torch.cat(list(obs_dict["extra"].values()), dim=-1), obs)
 
 
 @pytest.mark.parametrize("env_id, dominant_object, facilitating_object", [
@@ -67,7 +68,7 @@ def test_asymdex_observation_is_relative_to_P_f(env_factory):
     u = env.unwrapped
     P_f = u.cup.pose
     base = u.dominant.base_link.pose
-    world = (P_f * _pose_from(obs["dominant_base_in_P_f"])).p
+    world = (P_f * _pose_from(obs["extra"]["dominant_base_in_P_f"])).p
     assert torch.allclose(world, base.p, atol=1e-5)
 
 

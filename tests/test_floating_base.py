@@ -42,7 +42,12 @@ def test_tracking_through_the_euler_singularity():
 
 def test_three_joint_euler_chain_would_lock():
     """The reason for the fourth joint: at q2 = 90 deg the first three axes span only a plane."""
-    q = torch.tensor([[0.3, math.pi / 2, -0.2, 0.0]])
+    # in float64: in float32 the determinant of the singular product is rounding noise of ~eps (1e-7) times its
+    # terms (measured 5e-9 on one CPU, 2e-17 in float64), whichever SIMD path the CPU takes
+    q = torch.tensor([[0.3, math.pi / 2, -0.2, 0.0]], dtype=torch.float64)
     _, J = floating_base.wrist_frames(q)
-    assert floating_base.manipulability(J[:, :, :3]) < 1e-10
+    assert floating_base.manipulability(J[:, :, :3]) < 1e-12
     assert floating_base.manipulability(J) > 0.5
+    # and the controller's float32 sees it as singular too, far below any configuration it steers through (> 0.3)
+    _, J32 = floating_base.wrist_frames(q.float())
+    assert floating_base.manipulability(J32[:, :, :3]) < 1e-4

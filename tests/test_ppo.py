@@ -7,11 +7,15 @@ import sys
 import time
 from pathlib import Path
 
+import json
+from dataclasses import replace
+
 import numpy as np
 import pytest
 import torch
 
-from asymdex_ms import ppo
+from asymdex_ms import cli, ppo
+from asymdex_ms.vec_env import Envs
 from conftest import ALL_TASKS
 
 TOY = "toy_env:PointReach-v0"
@@ -111,19 +115,27 @@ def _load_agent(run_dir):
     return agent
 
 
+def _evaluated_twice(run, **kwargs):
+    """Evaluate a run's checkpoint twice: deterministic episodes from the same seeds give the same result."""
+    args = ppo.Args(evaluate=True, checkpoint=str(run / "checkpoints" / "latest.pt"), num_eval_episodes=1, **kwargs)
+    first, second = ppo.main(args), ppo.main(replace(args, capture_video=False))
+    assert first == second and first["episodes"] == 1
+    assert np.isfinite(first["mean_return"]) and first["mean_return"] != 0.0
+    return first
+
+
 @pytest.mark.parametrize("space", ["sym", "asym", "rel", "asymdex"])
 def test_short_run_on_block_in_cup(tmp_path, space):
     run = ppo.train(
         ppo.Args(env_id="BlockInCup-v1", space=space, runs_dir=str(tmp_path), num_envs=2, num_steps=16,
                  total_timesteps=64, checkpoint_freq=1, sim_backend="cpu")
     )  # fmt: skip
-    assert (run / "config.json").exists() and (run / "progress.csv").exists()
+    config = json.loads((run / "config.json").read_text())
+    # the values the run used, not the defaults' None
+    assert (config["num_envs"], config["alpha"], config["sim_backend"], config["total_timesteps"]) == (2, 0.5, "cpu", 64)
+    assert len(list(csv.DictReader(open(run / "progress.csv")))) == 2
     assert any(name.startswith("events.out.tfevents") for name in os.listdir(run))
-    result = ppo.main(
-        ppo.Args(evaluate=True, checkpoint=str(run / "checkpoints" / "latest.pt"), num_eval_episodes=1,
-                 capture_video=space == "asymdex")
-    )  # fmt: skip
-    assert 0.0 <= result["success_rate"] <= 1.0
+    _evaluated_twice(run, capture_video=space == "asymdex")
     if space == "asymdex":
         assert (run / "videos" / "eval.mp4").stat().st_size > 1000
 
@@ -134,26 +146,117 @@ def test_short_run_on_each_other_task(tmp_path, env_id):
         ppo.Args(env_id=env_id, runs_dir=str(tmp_path), num_envs=2, num_steps=16, total_timesteps=64, sim_backend="cpu")
     )
     result = ppo.main(ppo.Args(evaluate=True, checkpoint=str(run / "checkpoints" / "latest.pt"), num_eval_episodes=1))
-    assert 0.0 <= result["success_rate"] <= 1.0 and result["episodes"] == 1
+    assert result["episodes"] == 1 and np.isfinite(result["mean_return"]) and result["mean_return"] != 0.0
 
 
-def test_ctrl_c_leaves_a_usable_checkpoint(tmp_path):
+def _start_trainer(tmp_path, name, *flags):
+    """A trainer process on the toy env, once it has logged ``rows`` updates: (process, its log file)."""
     env = dict(os.environ, PYTHONPATH=os.pathsep.join([str(Path(__file__).parent), *sys.path]))
-    cmd = [sys.executable, "-m", "asymdex_ms.ppo", "--env-id", TOY, "--runs-dir", str(tmp_path), "--exp-name", "ctrlc",
-           "--num-envs", "2", "--num-steps", "64", "--total-timesteps", "100000000", "--sim-backend", "cpu"]  # fmt: skip
-    log = tmp_path / "log.txt"
-    with open(log, "w") as out_file:
-        proc = subprocess.Popen(cmd, env=env, stdout=out_file, stderr=subprocess.STDOUT)
-        progress = tmp_path / "ctrlc" / "progress.csv"
-        deadline = time.time() + 300
-        while time.time() < deadline and (not progress.exists() or len(progress.read_text().splitlines()) < 3):
-            time.sleep(0.5)
-        proc.send_signal(signal.SIGINT)
-        proc.wait(timeout=120)
+    cmd = [sys.executable, "-m", "asymdex_ms.ppo", "--env-id", TOY, "--runs-dir", str(tmp_path), "--exp-name", name,
+           "--num-envs", "2", "--num-steps", "64", "--total-timesteps", "100000000", "--sim-backend", "cpu", *flags]  # fmt: skip
+    log = tmp_path / f"{name}.log"
+    proc = subprocess.Popen(cmd, env=env, stdout=open(log, "w"), stderr=subprocess.STDOUT)
+    return proc, log
+
+
+def _wait_for_rows(run_dir, rows, proc):
+    progress = run_dir / "progress.csv"
+    deadline = time.time() + 300
+    while time.time() < deadline and (not progress.exists() or len(progress.read_text().splitlines()) < rows + 1):
+        assert proc.poll() is None, "the trainer stopped early"
+        time.sleep(0.2)
+
+
+@pytest.mark.parametrize("stop, exit_status", [(signal.SIGINT, 130), (signal.SIGTERM, 143)])
+def test_a_stopped_run_saves_and_exits_as_a_shell_reports_it(tmp_path, stop, exit_status):
+    proc, log = _start_trainer(tmp_path, "stopped")
+    _wait_for_rows(tmp_path / "stopped", 2, proc)
+    proc.send_signal(stop)
+    proc.wait(timeout=120)
     out = log.read_text()
-    assert proc.returncode == 0, out[-3000:]
-    assert "interrupted" in out
-    agent, steps = _params(tmp_path / "ctrlc")
+    assert proc.returncode == exit_status, out[-3000:]
+    assert "[ppo] toy_env:PointReach-v0 | space asymdex" in out and "128 env steps per update" in out  # the banner
+    assert "interrupted: saved the state after update" in out and "Traceback" not in out
+    agent, steps = _params(tmp_path / "stopped")
     assert steps >= 2 * 128
-    resumed = ppo.train(ppo.Args(resume=str(tmp_path / "ctrlc"), total_timesteps=steps + 128))
+    resumed = ppo.train(ppo.Args(resume=str(tmp_path / "stopped"), total_timesteps=steps + 128))
     assert _params(resumed)[1] == steps + 128
+
+
+def test_a_killed_run_resumes_without_logging_an_update_twice(tmp_path):
+    proc, _ = _start_trainer(tmp_path, "killed", "--checkpoint-freq", "3")
+    _wait_for_rows(tmp_path / "killed", 5, proc)
+    proc.kill()  # kill -9: no save, updates 4 and 5 are lost
+    proc.wait(timeout=60)
+    saved = ppo.load_checkpoint(tmp_path / "killed" / "checkpoints" / "latest.pt")["update"]
+    assert saved % 3 == 0
+    logged = [int(r["update"]) for r in csv.DictReader(open(tmp_path / "killed" / "progress.csv"))]
+    assert max(logged) > saved  # the log ran ahead of the checkpoint
+    ppo.train(ppo.Args(resume=str(tmp_path / "killed"), total_timesteps=(saved + 2) * 128))
+    rows = [int(r["update"]) for r in csv.DictReader(open(tmp_path / "killed" / "progress.csv"))]
+    assert rows == list(range(1, saved + 3))
+
+
+def test_a_second_trainer_on_the_same_run_is_refused(tmp_path):
+    proc, _ = _start_trainer(tmp_path, "busy")
+    try:
+        _wait_for_rows(tmp_path / "busy", 1, proc)
+        with pytest.raises(cli.UserError, match="in use by another trainer"):
+            ppo.train(_toy_args(tmp_path, exp_name="busy"))
+        with pytest.raises(cli.UserError, match="in use by another trainer"):
+            ppo.train(ppo.Args(resume=str(tmp_path / "busy")))
+    finally:
+        proc.kill()
+        proc.wait(timeout=60)
+
+
+def test_a_failed_start_leaves_no_run_dir(tmp_path):
+    with pytest.raises(ValueError, match="unknown kwargs"):
+        ppo.train(ppo.Args(env_id="Switch-v1", runs_dir=str(tmp_path), num_envs=1, num_steps=8, total_timesteps=8,
+                           sim_backend="cpu", env_kwargs=dict(colour="red")))  # fmt: skip
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_a_diverging_update_keeps_the_last_good_checkpoint(tmp_path):
+    args = _toy_args(tmp_path, exp_name="nan", checkpoint_freq=2, total_timesteps=128 * 8, env_kwargs=dict(nan_reward_after=200))
+    with pytest.raises(cli.TrainingError, match="NaN or infinite"):
+        ppo.train(args)
+    state = ppo.load_checkpoint(tmp_path / "nan" / "checkpoints" / "latest.pt")
+    assert state["update"] == 2  # each env's reward turns NaN in its 201st step, during update 4
+    assert all(torch.isfinite(v).all() for v in state["agent"].values() if v.is_floating_point())
+
+
+def test_periodic_checkpoints_are_kept(tmp_path):
+    ppo.train(_toy_args(tmp_path, exp_name="kept", checkpoint_freq=1, keep_checkpoints=2))
+    names = sorted(p.name for p in (tmp_path / "kept" / "checkpoints").iterdir())
+    assert names == ["latest.pt", "update_000005.pt", "update_000006.pt"]
+    assert ppo.load_checkpoint(tmp_path / "kept" / "checkpoints" / "update_000005.pt")["update"] == 5
+
+
+def test_resume_on_a_real_task_restores_the_envs_exactly(tmp_path):
+    """What resume guarantees on a simulated task (README, "Resuming a run"): two fresh runs with the same seed are
+    the same, through auto-resets; a restored env shows the observation the original showed, ends its episode at the
+    same step and starts the next episode in the same state. (Within an episode the continuation may drift: PhysX's
+    contact warm start is in no state.)"""
+    g = torch.Generator().manual_seed(0)
+    actions = [torch.rand(2, 26, generator=g) * 2 - 1 for _ in range(10)]
+    kwargs = dict(max_episode_steps=6, obs_mode="state")
+    a, b = (Envs("BlockInCup-v1", kwargs, 2, gpu=False, seed=4) for _ in range(2))
+    try:
+        a.reset(seed=4)
+        b.reset(seed=4)
+        run_a, run_b, state = [], [], None
+        for t, action in enumerate(actions):
+            run_a.append(a.step(action))
+            run_b.append(b.step(action))
+            if t == 2:
+                state = a.get_state()
+        assert run_a[5][4].all()  # both envs' episodes ended at step 6 and were reset
+        assert all(torch.equal(x[0], y[0]) for x, y in zip(run_a, run_b))  # fresh same-seed envs agree
+        assert torch.equal(b.set_state(state), run_a[2][0])  # the restored observation
+        after = [b.step(action) for action in actions[3:]]
+        assert [x[4].tolist() for x in after] == [x[4].tolist() for x in run_a[3:]]  # the same episode end
+        assert torch.equal(after[2][0], run_a[5][0])  # the next episode's start
+    finally:
+        a.close()
+        b.close()

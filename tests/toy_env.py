@@ -11,6 +11,10 @@ class PointReach(gym.Env):
     observation_space = gym.spaces.Box(-2.0, 2.0, (4,), np.float32)
     action_space = gym.spaces.Box(-1.0, 1.0, (2,), np.float32)
 
+    def __init__(self, nan_reward_after=None):
+        """``nan_reward_after``: from this many steps on the reward is NaN (a broken env, for the trainer's tests)."""
+        self.nan_reward_after, self.steps = nan_reward_after, 0
+
     def reset(self, *, seed=None, options=None):
         super().reset(seed=seed)
         self.pos = self.np_random.uniform(-1, 1, 2)
@@ -21,7 +25,11 @@ class PointReach(gym.Env):
         self.pos = np.clip(self.pos + 0.1 * np.clip(action, -1, 1), -2, 2)
         distance = float(np.linalg.norm(self.pos - self.goal))
         success = distance < 0.1
-        return self.get_obs(), -distance + 5.0 * success, success, False, {"success": success}
+        self.steps += 1
+        reward = -distance + 5.0 * success
+        if self.nan_reward_after is not None and self.steps > self.nan_reward_after:
+            reward = float("nan")
+        return self.get_obs(), reward, success, False, {"success": success}
 
     def get_obs(self):
         return np.concatenate([self.pos, self.goal]).astype(np.float32)

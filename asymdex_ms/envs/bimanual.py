@@ -41,9 +41,9 @@ from mani_skill.utils.structs.pose import Pose
 from mani_skill.utils.structs.types import GPUMemoryConfig, SimConfig
 
 from asymdex_ms.envs import se3, spaces
-from asymdex_ms.envs.spaces import ROLES
+from asymdex_ms.envs.spaces import POSE, ROLES, Component
 from asymdex_ms.envs.building import place_at_rest
-from asymdex_ms.envs.randomization import ACTION_NOISE, FrictionRandomization, component_kind, noisy_observation
+from asymdex_ms.envs.randomization import ACTION_NOISE, FrictionRandomization, add_observation_noise, draw_observation_noise
 from asymdex_ms.envs.grasps import load_grasps
 from asymdex_ms.envs.relative_control import relative_pose, split_relative_command
 from asymdex_ms.grasp.phase import ACQUISITION_BUFFERS, GraspPhase
@@ -92,10 +92,12 @@ class BimanualEnv(GraspPhase, BaseEnv):
         **kwargs,
     ):
         _check_kwargs(type(self), kwargs)
+        if robot_uids is not None and _as_tuple(robot_uids) not in [_as_tuple(r) for r in self.SUPPORTED_ROBOTS]:
+            raise ValueError(f"{type(self).__name__} does not support robot_uids={robot_uids!r}; valid: {self.SUPPORTED_ROBOTS}")
         self._configure_acquisition(start, phase, grasp_roles)
         chosen = dict(observation_noise=observation_noise, action_noise=action_noise, randomize_friction=randomize_friction)
         for name, value in chosen.items():
-            setattr(self, name, bool(self.randomization_defaults[name] if value is None else value))
+            setattr(self, name, self.randomization_defaults[name] if value is None else as_bool(name, value))
         self._noise_seed, self._noise_generator = None, None
         if kwargs.get("control_mode") not in (None, "pd_joint_pos"):
             raise ValueError(
@@ -130,6 +132,12 @@ class BimanualEnv(GraspPhase, BaseEnv):
     def _default_human_render_camera_configs(self):
         pose = sapien_utils.look_at(*self.camera_look_at)
         return CameraConfig("render_camera", pose, 512, 512, 1.0, 0.01, 10)
+
+    @property
+    def control_mode(self) -> str:
+        """The agents' control mode as one string (the multi-agent base reports a dict; ManiSkill's tools name
+        trajectory files by it)."""
+        return "pd_joint_pos"
 
     # ------------------------------------------------------------------ roles
     @property
@@ -199,6 +207,7 @@ class BimanualEnv(GraspPhase, BaseEnv):
                 self.start_in_grasps(self.grasps, env_idx)
             if self.randomize_friction:
                 self._friction.sample(env_idx, self.noise_generator)
+            self._draw_observation_noise(env_idx)
 
     def start_in_grasps(self, grasps: dict, env_idx: torch.Tensor = None):
         """Put each hand at its base target, in its grasp with its object in the hand, or open
@@ -245,18 +254,32 @@ class BimanualEnv(GraspPhase, BaseEnv):
             self._allocate_acquisition_buffers()
 
     # ------------------------------------------------------------------ actions
-    def _step_action(self, action):
-        if action is None:
-            return super()._step_action(None)
-        action = torch.as_tensor(action, dtype=torch.float32, device=self.device)
-        if action.ndim == 1:
+    def _checked_action(self, action) -> torch.Tensor:
+        """The action as an (N, D) float tensor on the sim device (detached), or a ValueError that leaves the env
+        as it was: a wrong shape, a NaN, or something that is not an array."""
+        n, d = self.num_envs, self.single_action_space.shape[0]
+        takes = f"({n}, {d})" + (f" or ({d},)" if n == 1 else "")
+        where = f"space {self.space.name!r}" if self.phase == "interact" else "the grasp phase"
+        try:
+            action = action.detach() if torch.is_tensor(action) else torch.as_tensor(np.asarray(action, dtype=np.float32))
+        except (TypeError, ValueError) as error:
+            raise ValueError(f"the action must be an array of shape {takes} ({where}); got {type(action).__name__}: {error}") from None
+        action = action.to(device=self.device, dtype=torch.float32)
+        if tuple(action.shape) == (d,) and n == 1:
             action = action.unsqueeze(0)
-        if action.shape[-1] != self.single_action_space.shape[0]:
-            phase = f"space {self.space.name!r}" if self.phase == "interact" else "the grasp phase"
-            raise ValueError(f"action has {action.shape[-1]} entries, {phase} takes {self.single_action_space.shape[0]}")
+        if tuple(action.shape) != (n, d):
+            raise ValueError(f"action has shape {tuple(action.shape)}; {where} with num_envs={n} takes {takes}")
         if torch.isnan(action).any():
             raise ValueError("action contains NaN")
-        action = action.clamp(-1.0, 1.0)
+        return action
+
+    def _step_action(self, action):
+        if action is None:  # ManiSkill's step without action: the drives keep their targets, time goes on
+            super()._step_action(None)
+            self._prev_action = torch.zeros_like(self._prev_action)
+            self._after_step()
+            return None
+        action = self._checked_action(action).clamp(-1.0, 1.0)
         executed = action  # the policy's action; with action noise, a noisy copy is executed
         if self.action_noise:
             noise = ACTION_NOISE * torch.randn(action.shape, generator=self.noise_generator, device=self.device)
@@ -297,16 +320,24 @@ class BimanualEnv(GraspPhase, BaseEnv):
             agent_action[uid] = agent.controller_action(root, self._finger_target[role])
         super()._step_action(agent_action)
         self._prev_action = action
+        self._after_step()
+        return action
+
+    def _after_step(self):
+        """What follows every control step: the task's buffers, the grasp phase's steadiness count, and the
+        observation noise of the step's observation."""
         self._after_control_step_state()
         if self.phase == "grasp":
             self._track_grasp_steadiness()
-        return action
+        self._draw_observation_noise()
 
     def _after_control_step_state(self):
         """Update a task's per-episode buffers from the simulated state after each control step (here, not in
         ``_after_control_step``, the GPU sim's state has been fetched)."""
 
     def reset(self, seed=None, options=None):
+        if options and "env_idx" in options:
+            options = dict(options, env_idx=self._checked_env_idx(options["env_idx"]))
         if seed is not None:  # seeded resets replay the noise too
             self._noise_seed = int(np.atleast_1d(seed)[0])
             self._noise_generator = None
@@ -315,6 +346,15 @@ class BimanualEnv(GraspPhase, BaseEnv):
             self.update_obs_space(common.to_cpu_tensor(obs))
             self._phase_switched_back = False
         return obs, info
+
+    def _checked_env_idx(self, env_idx) -> torch.Tensor:
+        """A partial reset's env indices as a tensor, or a ValueError before anything is reset."""
+        idx = torch.as_tensor(common.to_numpy(env_idx) if torch.is_tensor(env_idx) else np.asarray(env_idx))
+        if idx.ndim != 1 or idx.numel() == 0 or idx.is_floating_point() or idx.dtype == torch.bool:
+            raise ValueError(f"options['env_idx'] must be a non-empty 1-d list of env indices in [0, {self.num_envs}), got {env_idx!r}")
+        if idx.min() < 0 or idx.max() >= self.num_envs:
+            raise ValueError(f"options['env_idx'] holds indices outside [0, {self.num_envs}): {idx.tolist()}")
+        return idx.to(device=self.device, dtype=torch.long)
 
     @property
     def noise_generator(self) -> torch.Generator:
@@ -356,8 +396,8 @@ class BimanualEnv(GraspPhase, BaseEnv):
 
     # ------------------------------------------------------------------ observations
     def observation_components(self) -> dict:
-        """Every named quantity a space can observe (see spaces.py for the names), as zero-argument
-        functions, so an observation computes only what its space uses."""
+        """Every named quantity a space can observe (see spaces.py for the names): name -> ``Component`` (how it
+        is computed, its size, its observation noise), so an observation computes only what its space uses."""
 
         def pose(p, q):
             return torch.cat([p, q], dim=-1)
@@ -371,38 +411,69 @@ class BimanualEnv(GraspPhase, BaseEnv):
         out = {}
         for role in ROLES:
             agent = self._role(role)
-            out[f"{role}_qpos"] = agent.hand_qpos
-            out[f"{role}_qvel"] = agent.hand_qvel
-            out[f"{role}_base"] = world(role)
-            out[f"{role}_object"] = held(role)
+            joints = len(agent.hand_joint_names)
+            out[f"{role}_qpos"] = Component(agent.hand_qpos, joints, "joints")
+            out[f"{role}_qvel"] = Component(agent.hand_qvel, joints, None)
+            out[f"{role}_base"] = Component(world(role), POSE, "hand_pose")
+            out[f"{role}_object"] = Component(held(role), POSE, "object_pose")
+            out[f"{role}_grasp"] = Component(lambda role=role: self.grasp_state(role), 2 * joints + POSE, "grasp")
         d_obj = self.dominant_object
-        out["dominant_base_in_P_f"] = lambda: pose(*relative_pose(*self._P_f(), *self._base_pose("dominant")))
-        out["dominant_object_in_P_f"] = lambda: pose(*relative_pose(*self._P_f(), d_obj.pose.p, d_obj.pose.q))
-        out["facilitating_object_in_facilitating_base"] = lambda: self._object_in_hand("facilitating")
-        for role in ROLES:
-            out[f"{role}_grasp"] = lambda role=role: self.grasp_observation(role)
+        out["dominant_base_in_P_f"] = Component(
+            lambda: pose(*relative_pose(*self._P_f(), *self._base_pose("dominant"))), POSE, "hand_pose"
+        )
+        out["dominant_object_in_P_f"] = Component(
+            lambda: pose(*relative_pose(*self._P_f(), d_obj.pose.p, d_obj.pose.q)), POSE, "object_pose"
+        )
+        out["facilitating_object_in_facilitating_base"] = Component(
+            lambda: self._object_in_hand("facilitating"), POSE, "object_pose"
+        )
         return out
 
     def _get_obs_agent(self):
+        # The spaces choose what each hand shows (asymdex shows none of the facilitating hand), so the named
+        # state is all under "extra", in the space's order.
         return dict()
 
     def _after_reconfigure(self, options: dict):
-        # The observers of this space, picked once per scene rather than on every step.
         super()._after_reconfigure(options)
+        self._select_observers()
+
+    def _select_observers(self):
+        """The components this phase observes, picked once per scene (and phase) rather than on every step, and
+        their observation noise (drawn for every env)."""
         components = self.observation_components()
         self._observers = {name: components[name] for name in self._observed}
-        self._noise_kinds = {name: component_kind(name) for name in self._observed}
+        self._observation_noise = {}
+        self._draw_observation_noise()
+
+    def _draw_observation_noise(self, env_idx: torch.Tensor = None):
+        """Draw the observation noise of the coming observation (all envs, or those reset): once per step, so
+        every ``get_obs`` of a state is the same, and a saved state holds it."""
+        if not self.observation_noise:
+            return
+        n = self.num_envs if env_idx is None else len(env_idx)
+        for name, component in self._observers.items():
+            if component.noise is None:
+                continue
+            noise = draw_observation_noise(component.noise, n, component.size, self.noise_generator, self.device)
+            if env_idx is None:
+                self._observation_noise[name] = noise
+            else:
+                self._observation_noise[name][env_idx] = noise
+
+    def observed(self, name: str) -> torch.Tensor:
+        """The observed value of one component this phase observes, with this step's noise if it is on."""
+        component = self._observers[name]
+        value = component.observe()
+        if name in self._observation_noise:
+            value = add_observation_noise(component.noise, value, self._observation_noise[name])
+        return value
 
     def _get_obs_extra(self, info: dict):
-        obs = {name: observe() for name, observe in self._observers.items()}
-        if self.observation_noise:
-            obs = {name: noisy_observation(self._noise_kinds[name], value, self.noise_generator) for name, value in obs.items()}
+        obs = {name: self.observed(name) for name in self._observers}
         if self.obs_previous_action and self.phase != "grasp":
             obs["prev_action"] = self._prev_action.clone()
         return obs
-
-    def _get_obs_state_dict(self, info: dict):
-        return self._get_obs_extra(info)
 
     # ------------------------------------------------------------------ state
     def _saved_buffers(self) -> tuple:
@@ -416,32 +487,67 @@ class BimanualEnv(GraspPhase, BaseEnv):
             **{f"{r}_base_target": torch.cat(self._base_target[r], dim=-1).clone() for r in ROLES},
             **{f"{r}_base_joint_target": self._base_joint_target[r].clone() for r in ROLES},
             **{f"{r}_finger_target": self._finger_target[r].clone() for r in ROLES},
-            **{f"{r}_unreachable": self._unreachable[r].clone() for r in ROLES},
-            **{name: getattr(self, name).clone() for name in self._saved_buffers()},
+            **{f"{r}_unreachable": _rows(self._unreachable[r]) for r in ROLES},
+            **{name: _rows(getattr(self, name)) for name in self._saved_buffers()},
         )
+        if self._observation_noise:
+            state["task"]["observation_noise"] = {name: noise.clone() for name, noise in self._observation_noise.items()}
         if self.randomize_friction:
             state["task"]["friction"] = self._friction.friction.clone()
         return state
 
     def set_state_dict(self, state: dict, env_idx: torch.Tensor = None):
-        task = state.get("task")
-        super().set_state_dict({k: v for k, v in state.items() if k != "task"}, env_idx)
-        if task is None:
-            return
+        """Restore ``get_state_dict()`` (torch or numpy, as in ManiSkill's trajectory files) for all envs, or for
+        ``env_idx`` with one row per index. The whole state is checked against this env (task, space, shapes,
+        finite values) before anything is written, so a state that does not fit raises and changes nothing."""
+        if env_idx is not None:
+            env_idx = self._checked_env_idx(env_idx)
+        state = self._checked_state(state, self.num_envs if env_idx is None else len(env_idx))
+        task = state.pop("task")
+        super().set_state_dict(state, env_idx)
         idx = slice(None) if env_idx is None else env_idx
-        self._prev_action[idx] = task["prev_action"].to(self.device)
+        self._prev_action[idx] = task["prev_action"]
         for r in ROLES:
-            target = task[f"{r}_base_target"].to(self.device)
+            target = task[f"{r}_base_target"]
             self._base_target[r][0][idx] = target[:, :3]
             self._base_target[r][1][idx] = target[:, 3:]
-            self._finger_target[r][idx] = task[f"{r}_finger_target"].to(self.device)
-            self._base_joint_target[r][idx] = task[f"{r}_base_joint_target"].to(self.device)
-            self._unreachable[r][idx] = task[f"{r}_unreachable"].to(self.device)
+            self._finger_target[r][idx] = task[f"{r}_finger_target"]
+            self._base_joint_target[r][idx] = task[f"{r}_base_joint_target"]
+            self._unreachable[r][idx] = task[f"{r}_unreachable"].view(-1)
         for name in self._saved_buffers():
-            getattr(self, name)[idx] = task[name].to(self.device)
-        if self.randomize_friction and "friction" in task:
+            buffer = getattr(self, name)
+            buffer[idx] = task[name].view(-1, *buffer.shape[1:])
+        for name, noise in self._observation_noise.items():
+            noise[idx] = task["observation_noise"][name]
+        if self.randomize_friction:
             env_idx = torch.arange(self.num_envs, device=self.device) if env_idx is None else env_idx
-            self._friction.apply(env_idx, task["friction"].to(self.device))
+            self._friction.apply(env_idx, task["friction"])
+
+    def _checked_state(self, state: dict, rows: int) -> dict:
+        """``state`` as torch tensors on the sim device, if it has exactly this env's entries, each with ``rows``
+        rows (a single row may come unbatched) of this env's widths and finite values; else a ValueError."""
+        expected = self.get_state_dict()
+
+        def check(value, reference, path: str):
+            if isinstance(reference, dict):
+                if not isinstance(value, dict) or set(value) != set(reference):
+                    keys = sorted(value) if isinstance(value, dict) else type(value).__name__
+                    raise ValueError(f"state{path} does not fit {type(self).__name__} (space {self.space.name!r}): "
+                                     f"it has {keys}, this env has {sorted(reference)}")  # fmt: skip
+                return {k: check(value[k], reference[k], f"{path}/{k}") for k in reference}
+            t = value.detach() if torch.is_tensor(value) else torch.as_tensor(np.asarray(value))
+            t = t.to(self.device)
+            if t.ndim == reference.ndim - 1 and rows == 1:  # one env's row, unbatched
+                t = t.unsqueeze(0)
+            shape = (rows, *reference.shape[1:])
+            if tuple(t.shape) != shape:
+                raise ValueError(f"state{path} has shape {tuple(t.shape)}; {type(self).__name__} (space "
+                                 f"{self.space.name!r}) takes {shape}")  # fmt: skip
+            if t.is_floating_point() and not torch.isfinite(t).all():
+                raise ValueError(f"state{path} holds NaN or infinite values")
+            return t.to(reference.dtype)
+
+        return check(state, expected, "")
 
     # ------------------------------------------------------------------ reward
     def hand_distance_reward(self, info: dict) -> torch.Tensor:
@@ -487,6 +593,9 @@ class BimanualEnv(GraspPhase, BaseEnv):
         return (1 - distance) ** 3
 
     def action_penalty(self, action: torch.Tensor) -> torch.Tensor:
+        """|a|^2; a step without action (``step(None)``) costs nothing."""
+        if action is None:
+            return torch.zeros(self.num_envs, device=self.device)
         return (action**2).sum(dim=-1)
 
 
@@ -543,6 +652,28 @@ class ArmStart:
 
     def nominal(self) -> torch.Tensor:
         return torch.tensor(self.q)[None]
+
+
+def _rows(x: torch.Tensor) -> torch.Tensor:
+    """A per-env tensor as (N, k) rows, the layout ManiSkill's trajectory tools expect of every state entry."""
+    return x.reshape(len(x), -1).clone()
+
+
+def as_bool(name: str, value) -> bool:
+    """A boolean env kwarg from a bool, 0/1, or a string such as "false" (command lines give strings: a plain
+    ``bool("False")`` is True); anything else is a ValueError."""
+    if isinstance(value, (bool, np.bool_)) or (isinstance(value, (int, np.integer)) and value in (0, 1)):
+        return bool(value)
+    if isinstance(value, str) and value.strip().lower() in _TRUE + _FALSE:
+        return value.strip().lower() in _TRUE
+    raise ValueError(f"{name} must be true or false (a bool, 0/1, or one of {list(_TRUE + _FALSE)}), got {value!r}")
+
+
+_TRUE, _FALSE = ("true", "1", "yes", "on"), ("false", "0", "no", "off")
+
+
+def _as_tuple(robot_uids) -> tuple:
+    return tuple(robot_uids) if isinstance(robot_uids, (list, tuple)) else (robot_uids,)
 
 
 def _check_kwargs(cls, kwargs: dict):

@@ -15,7 +15,6 @@ from dataclasses import asdict, dataclass
 from pathlib import Path
 
 import torch
-import tyro
 
 from mani_skill import logger
 
@@ -111,4 +110,6 @@ def synthesize(
 
 
 if __name__ == "__main__":
-    print("wrote", tyro.cli(synthesize))
+    from asymdex_ms import cli
+
+    cli.run(lambda path: print("wrote", path), synthesize, prog="python -m asymdex_ms.envs.grasps", description=synthesize.__doc__)

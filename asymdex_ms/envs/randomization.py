@@ -5,9 +5,9 @@
   materials); each episode draws both friction coefficients (static = dynamic) from ``FRICTION_RANGE``
   and writes them into those materials. The hands' material replaces their usual high-friction finger
   material (2.0 / 1.5). Rebuilding the scene is never needed.
-- Observation noise is added per component kind (see ``OBSERVATION_NOISE``); action noise to the policy's
-  action before it is clipped to [-1, 1]. Both draw from a torch generator on the sim device, seeded by
-  ``reset(seed=...)``, so seeded episodes replay exactly.
+- Observation noise is added per component kind (see ``OBSERVATION_NOISE`` and ``NOISE_KINDS``), drawn once
+  per step; action noise to the policy's action before it is clipped to [-1, 1]. Both draw from a torch
+  generator on the sim device, seeded by ``reset(seed=...)``, so seeded episodes replay exactly.
 """
 
 import sapien.physx as physx
@@ -21,32 +21,36 @@ ACTION_NOISE = 0.1
 FRICTION_RANGE = (0.5, 1.5)
 
 
-def component_kind(name: str) -> str | None:
-    """'joints', 'hand_pose' or 'object_pose' for an observation component (see spaces.py), or None."""
-    if name.endswith("_qpos"):
-        return "joints"
-    if name.endswith("_base") or name == "dominant_base_in_P_f":
-        return "hand_pose"
-    if name.endswith("_object") or "_object_in_" in name:
-        return "object_pose"
-    return None
+NOISE_KINDS = ("joints", "hand_pose", "object_pose", "grasp")
+"""The observation noise an observation component gets (declared with the component, ``spaces.Component``):
+a hand's joints; a hand pose (position and quaternion); an object pose (position only); the grasp phase's
+observation (joints, their velocities, the object's pose in the hand: the joints and the object position)."""
 
 
-def noisy_observation(kind: str | None, value: torch.Tensor, generator: torch.Generator) -> torch.Tensor:
-    """``value`` with the paper's observation noise for a component of this kind (``component_kind``)."""
-    noise = lambda std, like: std * torch.randn(like.shape, generator=generator, device=like.device)  # noqa: E731
+def draw_observation_noise(kind: str, n: int, size: int, generator: torch.Generator, device) -> torch.Tensor:
+    """(n, size) additive noise for a component of this kind. It is drawn once per step (and at reset), so every
+    read of the step's observation sees the same noise, and the state holds it."""
+    randn = lambda std, k: std * torch.randn(n, k, generator=generator, device=device)  # noqa: E731
+    zeros = lambda k: torch.zeros(n, k, device=device)  # noqa: E731
     if kind == "joints":
-        return value + noise(OBSERVATION_NOISE["hand_joints"], value)
-    if kind is None:
-        return value
-    p, q = value[:, :3], value[:, 3:]
+        return randn(OBSERVATION_NOISE["hand_joints"], size)
     if kind == "hand_pose":
-        p = p + noise(OBSERVATION_NOISE["hand_position"], p)
-        q = q + noise(OBSERVATION_NOISE["hand_orientation"], q)
-        q = q / q.norm(dim=-1, keepdim=True)
-    else:
-        p = p + noise(OBSERVATION_NOISE["object_position"], p)
-    return torch.cat([p, q], dim=-1)
+        return torch.cat([randn(OBSERVATION_NOISE["hand_position"], 3), randn(OBSERVATION_NOISE["hand_orientation"], 4)], -1)
+    if kind == "object_pose":
+        return torch.cat([randn(OBSERVATION_NOISE["object_position"], 3), zeros(4)], -1)
+    if kind == "grasp":
+        joints = (size - 7) // 2
+        hand = [randn(OBSERVATION_NOISE["hand_joints"], joints), zeros(joints)]
+        return torch.cat(hand + [randn(OBSERVATION_NOISE["object_position"], 3), zeros(4)], -1)
+    raise ValueError(f"unknown observation noise kind {kind!r}; valid: {list(NOISE_KINDS)}")
+
+
+def add_observation_noise(kind: str, value: torch.Tensor, noise: torch.Tensor) -> torch.Tensor:
+    """``value`` plus its drawn ``noise``; a noisy hand quaternion is normalized again."""
+    noisy = value + noise
+    if kind == "hand_pose":
+        noisy = torch.cat([noisy[:, :3], noisy[:, 3:] / noisy[:, 3:].norm(dim=-1, keepdim=True)], dim=-1)
+    return noisy
 
 
 def _components(body):

@@ -14,6 +14,9 @@ the space picks and orders them, so the flat ``state`` observation is the concat
 ``state_dict`` entries in the order listed here.
 """
 from dataclasses import dataclass
+from typing import Callable, Optional
+
+import torch
 
 # Observation components (all computed by BimanualEnv.observation_components).
 #   <role>_qpos / <role>_qvel: the hand's finger+wrist joints (not the floating base joints)
@@ -29,6 +32,16 @@ from dataclasses import dataclass
 POSE = 7
 BASE_ACTION = 6
 ROLES = ("dominant", "facilitating")  # the two hands' roles; component names start with them
+
+
+@dataclass(frozen=True)
+class Component:
+    """One observed quantity: how it is computed (a zero-argument function of the sim state, (N, size)), its
+    size, and the observation noise it gets (``randomization.NOISE_KINDS``; None: never noised)."""
+
+    observe: Callable[[], torch.Tensor]
+    size: int
+    noise: Optional[str]
 
 
 @dataclass(frozen=True)

@@ -14,7 +14,6 @@ from mani_skill.utils.structs.pose import Pose
 
 from asymdex_ms.envs import se3
 from asymdex_ms.envs.building import place_at_rest
-from asymdex_ms.envs.randomization import component_kind, noisy_observation
 from asymdex_ms.envs.relative_control import relative_pose
 from asymdex_ms.envs.spaces import ROLES
 from asymdex_ms.grasp import acquisition
@@ -82,9 +81,7 @@ class GraspPhase:
     def _enter_phase(self, phase: str):
         self.phase = phase
         self._configure_phase()
-        components = self.observation_components()
-        self._observers = {name: components[name] for name in self._observed}
-        self._noise_kinds = {name: component_kind(name) for name in self._observed}
+        self._select_observers()
         self._prev_action = torch.zeros(self.num_envs, sum(self._action_sizes.values()), device=self.device)
         self.single_action_space = gym.spaces.Box(-1.0, 1.0, (sum(self._action_sizes.values()),), np.float32)
         self.action_space = gym.vector.utils.batch_space(self.single_action_space, self.num_envs)
@@ -225,15 +222,16 @@ class GraspPhase:
             action.append((2 * (targets[role] - low) / (high - low) - 1).clamp(-1.0, 1.0))
         return torch.cat(action, dim=-1)
 
-    def grasp_observation(self, role: str) -> torch.Tensor:
-        """Appendix B's grasp policy input: the hand's joint positions and velocities and the object's pose in
-        the hand base frame (with ``observation_noise``, noisy as the same kinds are in the spaces)."""
+    def grasp_state(self, role: str) -> torch.Tensor:
+        """Appendix B's grasp policy input, as simulated: the hand's joint positions and velocities and the object's
+        pose in the hand base frame."""
         agent = self._role(role)
-        qpos, qvel, obj = agent.hand_qpos(), agent.hand_qvel(), self._object_in_hand(role)
-        if self.observation_noise:
-            qpos = noisy_observation("joints", qpos, self.noise_generator)
-            obj = noisy_observation("object_pose", obj, self.noise_generator)
-        return torch.cat([qpos, qvel, obj], dim=-1)
+        return torch.cat([agent.hand_qpos(), agent.hand_qvel(), self._object_in_hand(role)], dim=-1)
+
+    def grasp_observation(self, role: str) -> torch.Tensor:
+        """What the grasp policy of a role observes: ``grasp_state`` with this step's observation noise if it is on
+        (its joints and the object's position, as the same kinds are in the spaces)."""
+        return self.observed(f"{role}_grasp")
 
     def evaluate_grasp(self) -> dict:
         """The grasp phase's episode ends at step ``GRASP_STEPS``: a success if every grasp is firm then, a

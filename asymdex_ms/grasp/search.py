@@ -10,30 +10,36 @@ Candidate 0 is the starting annotation itself, so the search never returns anyth
 import json
 from dataclasses import asdict, dataclass, replace
 from pathlib import Path
-from typing import Optional
+from typing import Literal, Optional
 
 import gymnasium as gym
 import numpy as np
-import tyro
 
 import asymdex_ms  # noqa: F401  (registers the envs)
+from asymdex_ms import cli
 from asymdex_ms.grasp.pregrasp import PreGrasp, close_and_lift
 
 
 @dataclass
 class Args:
     env_id: str = "BottleCap-v1"
-    role: str = "facilitating"
+    """a task with a tabletop start: BlockInCup-v1 or BottleCap-v1"""
+    role: Literal["dominant", "facilitating"] = "facilitating"
+    """the hand whose pre-grasp is searched"""
     start: Optional[Path] = None
     """a JSON file with one annotation to start from (default: the task's)"""
     candidates: int = 50
+    """candidates tried, the first being the starting annotation"""
     seeds: int = 2
+    """episodes per candidate"""
     position: float = 0.01
     """m: largest change of the object's place in the hand, per axis"""
     joints: float = 0.3
     """rad: largest change of a pre-grasp joint or closing target"""
     search_seed: int = 0
+    """seed of the random perturbations"""
     out: Path = Path("pregrasp_search.json")
+    """where the best candidate is written"""
 
 
 def _perturb(annotation: PreGrasp, rng, position: float, joints: float, limits: dict) -> PreGrasp:
@@ -65,6 +71,11 @@ def score(env, role: str, annotation: PreGrasp, seeds: int) -> tuple:
 
 
 def search(args: Args) -> dict:
+    if args.candidates < 1 or args.seeds < 1:
+        raise cli.UserError(f"--candidates and --seeds must be at least 1, got {args.candidates} and {args.seeds}")
+    if args.start is not None and not args.start.is_file():
+        raise cli.UserError(f"--start {args.start}: no such file")
+    cli.check_writable(args.out)
     env = gym.make(args.env_id, start="table", phase="grasp", grasp_roles=args.role, num_envs=1, sim_backend="cpu")
     u = env.unwrapped
     start = PreGrasp(**json.loads(args.start.read_text())) if args.start else u.pregrasps[args.role]
@@ -86,5 +97,9 @@ def search(args: Args) -> dict:
     return out
 
 
+def cli_main(argv=None):
+    return cli.run(search, Args, prog="python -m asymdex_ms.grasp.search", description=__doc__, argv=argv)
+
+
 if __name__ == "__main__":
-    search(tyro.cli(Args))
+    cli_main()

@@ -11,11 +11,11 @@ import gymnasium as gym
 import imageio
 import numpy as np
 import torch
-import tyro
 from mani_skill.utils import sapien_utils
 from mani_skill.utils.registration import REGISTERED_ENVS
 
 import asymdex_ms  # noqa: F401  (registers the envs)
+from asymdex_ms import cli
 from asymdex_ms.envs import se3
 from asymdex_ms.grasp.pregrasp import close_and_lift
 
@@ -23,8 +23,11 @@ from asymdex_ms.grasp.pregrasp import close_and_lift
 @dataclass
 class Args:
     env_id: str = "BlockInCup-v1"
+    """a task with a tabletop start: BlockInCup-v1 or BottleCap-v1"""
     out_dir: Path = Path("pregrasps")
+    """where the images are written (<env-id>_<role>.png)"""
     seed: int = 0
+    """the episode's seed"""
 
 
 def _render_at(env, role: str) -> np.ndarray:
@@ -42,11 +45,12 @@ def _render_at(env, role: str) -> np.ndarray:
 
 def show(args: Args) -> list:
     paths = []
-    if args.env_id not in REGISTERED_ENVS:
-        raise ValueError(f"unknown env id {args.env_id!r}")
+    if args.env_id not in cli.asymdex_env_ids():
+        raise cli.UserError(f"unknown env id {args.env_id!r}; valid: {cli.asymdex_env_ids()}")
     roles = list(REGISTERED_ENVS[args.env_id].cls.table_starts)
     if not roles:
-        raise ValueError(f"{args.env_id} has no tabletop start (no pre-grasp annotations)")
+        raise cli.UserError(f"{args.env_id} has no tabletop start (no pre-grasp annotations)")
+    cli.check_can_make_dir(args.out_dir)
     for role in roles:
         env = gym.make(args.env_id, start="table", phase="grasp", grasp_roles=role, num_envs=1,
                        render_mode="rgb_array", human_render_camera_configs=dict(width=512, height=512))  # fmt: skip
@@ -63,5 +67,9 @@ def show(args: Args) -> list:
     return paths
 
 
+def cli_main(argv=None):
+    return cli.run(show, Args, prog="python -m asymdex_ms.grasp.show", description=__doc__, argv=argv)
+
+
 if __name__ == "__main__":
-    show(tyro.cli(Args))
+    cli_main()

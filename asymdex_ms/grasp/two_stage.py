@@ -31,9 +31,8 @@ from typing import Optional
 import gymnasium as gym
 import numpy as np
 import torch
-import tyro
 
-from asymdex_ms import ppo
+from asymdex_ms import cli, ppo
 from asymdex_ms.grasp import acquisition
 
 STAGE_KINDS = ("grasp", "interaction", "monolithic")
@@ -50,7 +49,12 @@ class Stage:
 
 
 def load_config(path: str) -> dict:
-    config = json.loads(Path(path).read_text())
+    if not Path(path).is_file():
+        raise cli.UserError(f"--config {path}: no such file")
+    try:
+        config = json.loads(Path(path).read_text())
+    except json.JSONDecodeError as error:
+        raise cli.UserError(f"--config {path} is not valid JSON ({error})") from None
     for method, stages in config["methods"].items():
         for stage in stages:
             if stage["kind"] not in STAGE_KINDS:
@@ -99,13 +103,19 @@ class Train:
     """Train every stage of one method (a stage already trained is skipped; an interrupted one resumes)."""
 
     config: str
+    """the method's config, e.g. baselines/two_stage/BottleCap-v1.json"""
     method: str = "asymdex"
+    """a method of the config: asymdex, 2-stage-sym or monolithic in the shipped ones"""
     total_timesteps: Optional[int] = None
-    """default: the config's"""
+    """env steps for all the method's stages together; default: the config's"""
     num_envs: Optional[int] = None
+    """parallel envs per stage; default as in asymdex_ms.ppo"""
     num_steps: int = 32
+    """PPO rollout length per env per update"""
     seed: int = 1
+    """the seed of every stage"""
     runs_dir: str = "runs/two_stage"
+    """the run is <runs-dir>/<env-id>__<method>__<seed>"""
 
 
 @dataclass
@@ -113,14 +123,17 @@ class Evaluate:
     """Evaluate a trained method from the table."""
 
     run: str
+    """a two-stage run dir (with its stages.json)"""
     episodes: int = 20
+    """evaluation episodes (seeds seed+10000, ...)"""
     seed: int = 1
+    """the evaluation seed"""
 
 
 def train(cfg: Train) -> Path:
     config = load_config(cfg.config)
     budget = cfg.total_timesteps or config["total_timesteps"]
-    _, num_envs, _ = ppo._resolve(ppo.Args(num_envs=cfg.num_envs))
+    num_envs = ppo.resolved(ppo.Args(env_id=config["env_id"], num_envs=cfg.num_envs)).num_envs
     stages = plan(config, cfg.method, budget, num_envs * cfg.num_steps)
     run_dir = Path(cfg.runs_dir) / f"{config['env_id']}__{cfg.method}__{cfg.seed}"
     run_dir.mkdir(parents=True, exist_ok=True)
@@ -134,13 +147,10 @@ def train(cfg: Train) -> Path:
             exp_name=stage.name, runs_dir=str(run_dir), **stage.ppo,
         )  # fmt: skip
         latest = stage_dir / "checkpoints" / "latest.pt"
-        done = latest.exists() and torch.load(latest, weights_only=False)["global_step"] >= stage.timesteps
-        if not done:
+        done = latest.exists() and ppo.load_checkpoint(latest)["global_step"] >= stage.timesteps
+        if not done:  # an interrupted stage raises cli.Interrupted here, and the same command resumes it
             ppo.train(ppo.Args(resume=str(stage_dir), total_timesteps=stage.timesteps) if latest.exists() else args)
-        trained = torch.load(latest, weights_only=False)["global_step"]
-        if trained < stage.timesteps:  # the trainer was interrupted (Ctrl-C): stop here, rerun to resume
-            raise KeyboardInterrupt(f"stage {stage.name} stopped after {trained} of {stage.timesteps} steps; "
-                                    "run the same command again to resume it")  # fmt: skip
+        trained = ppo.load_checkpoint(latest)["global_step"]
         record["stages"].append(dict(name=stage.name, kind=stage.kind, space=stage.space, env_kwargs=stage.env_kwargs,
                                      planned_steps=stage.timesteps, trained_steps=trained))  # fmt: skip
         (run_dir / "stages.json").write_text(json.dumps(record, indent=1))
@@ -182,17 +192,13 @@ def run_pipeline(env_id: str, grasp_agents: dict, interaction_agent, interaction
         switched.append(firm)
         succeeded.append(success)
     env.close()
-    s = np.asarray(succeeded, dtype=float)
-    return dict(
-        grasp_rate=float(np.mean(switched)),
-        success_rate=float(s.mean()),
-        success_rate_se=float(s.std(ddof=1) / np.sqrt(len(s))) if len(s) > 1 else 0.0,
-        episodes=episodes,
-    )
+    return dict(grasp_rate=float(np.mean(switched)), **ppo.success_rate(succeeded), episodes=episodes)
 
 
 def evaluate(cfg: Evaluate) -> dict:
     run_dir = Path(cfg.run)
+    if not (run_dir / "stages.json").is_file():
+        raise cli.UserError(f"--run {run_dir}: no two-stage run there (no stages.json)")
     record = json.loads((run_dir / "stages.json").read_text())
     checkpoint = lambda stage: run_dir / stage["name"] / "checkpoints" / "latest.pt"  # noqa: E731
     stages = {s["kind"]: s for s in record["stages"] if s["kind"] != "grasp"}
@@ -204,7 +210,7 @@ def evaluate(cfg: Evaluate) -> dict:
         grasp_stages = [s for s in record["stages"] if s["kind"] == "grasp"]
         grasps = {s["env_kwargs"]["grasp_roles"]: ppo.load_agent(checkpoint(s))[0] for s in grasp_stages}
         interaction, interaction_args = ppo.load_agent(checkpoint(stages["interaction"]))
-        trained_with = ppo._env_kwargs(interaction_args)  # space, alpha, env kwargs
+        trained_with = ppo.make_env_kwargs(interaction_args)  # space, alpha, env kwargs
         result = run_pipeline(record["env_id"], grasps, interaction, trained_with, cfg.episodes, cfg.seed)
     result = dict(method=record["method"], env_id=record["env_id"], total_timesteps=record["total_timesteps"], **result)
     (run_dir / "evaluation.json").write_text(json.dumps(result, indent=1))
@@ -218,5 +224,9 @@ def main(cmd: Train | Evaluate):
         print(json.dumps(evaluate(cmd), indent=1))
 
 
+def cli_main(argv=None):
+    return cli.run(main, Train | Evaluate, prog="python -m asymdex_ms.grasp.two_stage", description=__doc__, argv=argv)
+
+
 if __name__ == "__main__":
-    main(tyro.cli(Train | Evaluate))
+    cli_main()
