@@ -4,9 +4,12 @@ For each space, one CPU env is stepped with uniform random actions and timed. Re
 control steps/s, and the share of step time spent inside PhysX (the scene's physics step / total
 env.step time; 1.0 is the physical limit, everything else is our Python: controller,
 observations, reward, evaluation). Steps after which an episode ended are followed by a reset,
-which is not timed.
+which is not timed. ``--busy N`` times each space again with N busy-loop processes running beside it,
+and reports that speed and its ratio to the idle one.
 """
+import contextlib
 import json
+import multiprocessing
 import time
 from dataclasses import dataclass, field
 from typing import Optional
@@ -29,11 +32,47 @@ class Args:
     """timed control steps per space"""
     seed: int = 0
     """the episode and random-action seed"""
+    busy: int = 0
+    """also time each space with this many busy-loop processes beside it (as on a machine that trains)"""
     json_out: Optional[str] = None
     """also write the rows as JSON to this file"""
 
 
-def bench_space(env_id: str, space: str, steps: int, seed: int) -> dict:
+def _busy_loop(seconds: float):
+    end = time.perf_counter() + seconds
+    while time.perf_counter() < end:
+        pass
+
+
+@contextlib.contextmanager
+def busy_processes(n: int, seconds: float = 3600.0):
+    """``n`` processes that keep a core busy each, as env workers and a learner do during training."""
+    context = multiprocessing.get_context("spawn")
+    procs = [context.Process(target=_busy_loop, args=(seconds,), daemon=True) for _ in range(n)]
+    for proc in procs:
+        proc.start()
+    try:
+        yield
+    finally:
+        for proc in procs:
+            proc.kill()
+            proc.join()
+
+
+def _time_steps(env, physics: list, steps: int, generator: torch.Generator) -> tuple:
+    """(steps/s, PhysX share) of ``steps`` random-action steps; a reset after an episode ends is not timed."""
+    physics[0], total = 0.0, 0.0
+    for _ in range(steps):
+        action = torch.rand(env.action_space.shape, generator=generator) * 2 - 1
+        t = time.perf_counter()
+        _, _, terminated, truncated, _ = env.step(action)
+        total += time.perf_counter() - t
+        if (terminated | truncated).any():
+            env.reset()
+    return steps / total, physics[0] / total
+
+
+def bench_space(env_id: str, space: str, steps: int, seed: int, busy: int = 0) -> dict:
     env = gym.make(env_id, num_envs=1, space=space, sim_backend="cpu", obs_mode="state")
     u = env.unwrapped
     physics = [0.0]
@@ -48,16 +87,15 @@ def bench_space(env_id: str, space: str, steps: int, seed: int) -> dict:
     env.reset(seed=seed)
     generator = torch.Generator().manual_seed(seed)
     env.step(torch.zeros(env.action_space.shape))  # warm-up
-    physics[0], total = 0.0, 0.0
-    for _ in range(steps):
-        action = torch.rand(env.action_space.shape, generator=generator) * 2 - 1
-        t = time.perf_counter()
-        _, _, terminated, truncated, _ = env.step(action)
-        total += time.perf_counter() - t
-        if (terminated | truncated).any():
-            env.reset()
+    steps_per_s, share = _time_steps(env, physics, steps, generator)
+    row = dict(env_id=env_id, space=space, steps_per_s=steps_per_s, physx_share=share)
+    if busy:
+        with busy_processes(busy):
+            time.sleep(0.5)  # let them start
+            busy_steps_per_s, _ = _time_steps(env, physics, steps, generator)
+        row.update(busy=busy, busy_steps_per_s=busy_steps_per_s, busy_ratio=busy_steps_per_s / steps_per_s)
     env.close()
-    return dict(env_id=env_id, space=space, steps_per_s=steps / total, physx_share=physics[0] / total)
+    return row
 
 
 def main(args: Args) -> list:
@@ -68,10 +106,14 @@ def main(args: Args) -> list:
         raise cli.UserError(f"--spaces must be some of {sorted(SPACES)} (got {unknown}) and --steps at least 1")
     if args.json_out:
         cli.check_writable(args.json_out)
-    rows = [bench_space(args.env_id, s, args.steps, args.seed) for s in args.spaces]
-    print(f"{'space':<9} {'steps/s':>8} {'PhysX share':>12}")
+    if args.busy < 0:
+        raise cli.UserError(f"--busy must be 0 or more, got {args.busy}")
+    rows = [bench_space(args.env_id, s, args.steps, args.seed, args.busy) for s in args.spaces]
+    busy = f" {'busy steps/s':>13} {'ratio':>6}" if args.busy else ""
+    print(f"{'space':<9} {'steps/s':>8} {'PhysX share':>12}" + busy)
     for r in rows:
-        print(f"{r['space']:<9} {r['steps_per_s']:>8.1f} {r['physx_share']:>12.2f}")
+        line = f"{r['space']:<9} {r['steps_per_s']:>8.1f} {r['physx_share']:>12.2f}"
+        print(line + (f" {r['busy_steps_per_s']:>13.1f} {r['busy_ratio']:>6.2f}" if args.busy else ""))
     if args.json_out:
         with open(args.json_out, "w") as f:
             json.dump(rows, f, indent=1)

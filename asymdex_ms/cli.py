@@ -10,6 +10,7 @@ import signal
 import sys
 
 import gymnasium as gym
+import torch
 import tyro
 
 
@@ -35,7 +36,10 @@ USER_ERRORS = (ValueError, FileNotFoundError, NotADirectoryError, IsADirectoryEr
 
 def run(main, spec, prog: str, description: str = None, argv=None):
     """Parse ``spec`` from the command line (tyro) and call ``main`` with it, turning errors into exit statuses
-    (a function as ``spec`` is called by tyro, so its errors are handled too)."""
+    (a function as ``spec`` is called by tyro, so its errors are handled too). Torch runs one intra-op thread: a
+    control step's tensors are small, and on a busy CPU a thread pool costs ~100x the arithmetic (the trainer sets
+    its learner's own count)."""
+    torch.set_num_threads(1)
     try:
         return main(tyro.cli(spec, prog=prog, description=description, args=argv))
     except Interrupted as stop:
@@ -68,13 +72,23 @@ def _signals_handled_by(handler):
             signal.signal(s, h)
 
 
-def _raise_interrupted(signum, frame):
-    raise Interrupted(signum)
+class StopRequest:
+    """The stop signal received within ``stop_requests()`` (None until one comes)."""
+
+    signum = None
 
 
-def stop_on_signals():
-    """Within the block, SIGINT and SIGTERM raise ``Interrupted``."""
-    return _signals_handled_by(_raise_interrupted)
+@contextlib.contextmanager
+def stop_requests():
+    """Within the block, SIGINT and SIGTERM are noted in the yielded ``StopRequest``: a loop checks it where it can
+    stop cleanly (a run never saves a half-done update)."""
+    request = StopRequest()
+
+    def note(signum, frame):
+        request.signum = signum
+
+    with _signals_handled_by(note):
+        yield request
 
 
 def signals_ignored():

@@ -377,15 +377,19 @@ class Logs:
         path = run_dir / "progress.csv"
         kept = []
         if update > 0 and path.exists():
-            kept = [row for row in csv.DictReader(open(path)) if int(row["update"]) <= update]
+            with open(path, newline="") as f:  # a row cut short by a kill has no number in "update"
+                kept = [r for r in csv.DictReader(f) if (r.get("update") or "").isdigit() and int(r["update"]) <= update]
         else:
             for stale in run_dir.glob("events.out.tfevents.*"):  # a run dir with no checkpoint holds no run
                 stale.unlink()
-        self.csv_file = open(path, "w", newline="")
+        tmp = path.with_suffix(".csv.tmp")
+        with open(tmp, "w", newline="") as f:
+            rows = csv.DictWriter(f, fieldnames=self.fields)
+            rows.writeheader()
+            rows.writerows({k: r.get(k, "") for k in self.fields} for r in kept)
+        os.replace(tmp, path)
+        self.csv_file = open(path, "a", newline="")
         self.csv = csv.DictWriter(self.csv_file, fieldnames=self.fields)
-        self.csv.writeheader()
-        self.csv.writerows(kept)
-        self.csv_file.flush()
         self.writer = SummaryWriter(str(run_dir), purge_step=global_step + 1 if update > 0 else None)
 
     def write(self, row: dict, rollout_steps_per_s: float):
@@ -417,21 +421,23 @@ def train(args: Args) -> Path:
     if num_updates < 1:
         raise UserError(f"--total-timesteps {args.total_timesteps} is less than one batch ({args.num_envs} envs x "
                         f"{args.num_steps} steps = {batch_size})")  # fmt: skip
-    if args.resume:
-        lock = RunLock(run_dir)
-        resume_state = load_checkpoint(run_dir / "checkpoints" / "latest.pt")
-    else:
+    if not args.resume:
         run_dir = Path(args.runs_dir) / args.exp_name
         if (run_dir / "checkpoints" / "latest.pt").exists():
             raise UserError(f"{run_dir} already holds a run: continue it with --resume {run_dir}, or pick another --exp-name")
         cli.check_can_make_dir(run_dir)
 
+    if args.sim_backend == "cpu":  # the cores the env workers leave to the learner
+        torch.set_num_threads(max(1, (os.cpu_count() or 1) - args.num_envs))
     random.seed(args.seed)
     np.random.seed(args.seed)
     torch.manual_seed(args.seed)
     torch.backends.cudnn.deterministic = args.torch_deterministic
     envs, stopped_cleanly = None, False
     try:
+        if args.resume:
+            lock = RunLock(run_dir)
+            resume_state = load_checkpoint(run_dir / "checkpoints" / "latest.pt")
         envs = Envs(args.env_id, make_env_kwargs(args), args.num_envs, args.sim_backend == "gpu", seed=args.seed)
         if lock is None:  # the run dir is made (and taken) once its envs are up: a failed start leaves nothing
             run_dir.mkdir(parents=True, exist_ok=True)
@@ -509,8 +515,9 @@ def _train(args: Args, envs: Envs, run_dir: Path, resume_state, batch_size: int,
         flush=True,
     )
     progress = tqdm(total=num_updates * batch_size, initial=update * batch_size, desc=args.exp_name, unit="step")
+    between_updates = False  # where a stop signal was acted on: after an update, the envs' state is saved too
     try:
-        with cli.stop_on_signals():
+        with cli.stop_requests() as stop:
             while update < num_updates:
                 start = time.perf_counter()
                 finished = dict(ret=[], length=[], success=[])
@@ -524,6 +531,11 @@ def _train(args: Args, envs: Envs, run_dir: Path, resume_state, batch_size: int,
                     b_obs[t], b_actions[t] = obs, action
                     obs, reward, terminated, truncated, done, final_obs, success = envs.step(action)
                     obs, reward, final_obs = obs.to(device), reward.to(device), final_obs.to(device)
+                    if not (torch.isfinite(obs).all() and torch.isfinite(reward).all()):
+                        raise cli.TrainingError(
+                            f"the env returned a NaN or infinite observation or reward in update {update + 1}; stopped "
+                            f"without saving: {checkpoints / 'latest.pt'} keeps the last good checkpoint"
+                        )
                     with torch.no_grad():
                         # bootstrap from the state after the step; the episode's final state if it was cut by time
                         b_next_values[t] = agent.value(final_obs)
@@ -538,6 +550,8 @@ def _train(args: Args, envs: Envs, run_dir: Path, resume_state, batch_size: int,
                         finished["success"] += ep_success[done].float().tolist()
                         ep_return[done], ep_length[done], ep_success[done] = 0.0, 0.0, False
                     global_step += num_envs
+                    if stop.signum:  # mid-rollout: save the last completed update, without the envs' state
+                        raise cli.Interrupted(stop.signum)
                 rollout_time = time.perf_counter() - start
                 # ---- GAE (time-limit truncations bootstrap from next_values; terminations do not)
                 advantages, returns = compute_gae(
@@ -592,12 +606,16 @@ def _train(args: Args, envs: Envs, run_dir: Path, resume_state, batch_size: int,
                 progress.update(batch_size)
                 if update % args.checkpoint_freq == 0:
                     checkpoint(with_env_state=True, periodic=True)
-            if update % args.checkpoint_freq != 0:
+                if stop.signum:
+                    between_updates = True
+                    raise cli.Interrupted(stop.signum)
+        if update % args.checkpoint_freq != 0:
+            with cli.signals_ignored():
                 checkpoint(with_env_state=True)
     except cli.Interrupted:
         with cli.signals_ignored():  # a second Ctrl-C must not break the save
-            # The envs are mid-rollout, so their state is not saved with the last update: resume restarts them.
-            checkpoint(with_env_state=False)
+            # Mid-rollout, the envs' state is not the last update's: a run resumed from it restarts its envs.
+            checkpoint(with_env_state=between_updates)
             print(f"\ninterrupted: saved the state after update {update}; continue with --resume {run_dir}", flush=True)
         raise
     finally:

@@ -11,6 +11,7 @@ auto-resets draw from torch's), so two fresh runs with the same seed are the sam
 """
 import copy
 import functools
+import multiprocessing
 import random
 import signal
 from typing import Optional
@@ -68,6 +69,7 @@ def snapshot(env, with_torch_rng: bool) -> Optional[dict]:
     return dict(
         sim=sim,
         bookkeeping={a: _freeze(getattr(base, a)) for a in _ENV_BOOKKEEPING if getattr(base, a, None) is not None},
+        env_rng=base.get_rng_state() if hasattr(base, "get_rng_state") else None,
         time_limits=[w._elapsed_steps for w in _time_limits(env)],
         torch_rng=torch.get_rng_state() if with_torch_rng else None,
     )
@@ -78,6 +80,8 @@ def restore(env, state: dict):
     (base.set_state_dict if hasattr(base, "set_state_dict") else base.set_state)(state["sim"])
     for name, value in state["bookkeeping"].items():
         setattr(base, name, _thaw(value))
+    if state.get("env_rng") is not None:
+        base.set_rng_state(state["env_rng"])
     for wrapper, steps in zip(_time_limits(env), state["time_limits"]):
         wrapper._elapsed_steps = steps
     if state["torch_rng"] is not None:
@@ -89,12 +93,16 @@ class _CPUEnv(gym.Wrapper):
     """One CPU env in a worker process: numpy in and out, and a settable ``env_state`` (see snapshot)."""
 
     def __init__(self, env_id: str, kwargs: dict, seed: int, index: int):
-        for s in cli.STOP_SIGNALS:  # the trainer's to handle: it stops the workers
-            signal.signal(s, signal.SIG_IGN)
-        worker_seed = int(np.random.SeedSequence([seed, index]).generate_state(1)[0])
-        random.seed(worker_seed)
-        np.random.seed(worker_seed)
-        torch.manual_seed(worker_seed)
+        # gymnasium also builds the first env in the trainer (to read its spaces): only a worker process ignores
+        # the stop signals (the trainer's to handle: it stops the workers), runs one thread and reseeds
+        if multiprocessing.parent_process() is not None:
+            for s in cli.STOP_SIGNALS:
+                signal.signal(s, signal.SIG_IGN)
+            torch.set_num_threads(1)  # one env per worker: a thread pool only adds contention (see cli.run)
+            worker_seed = int(np.random.SeedSequence([seed, index]).generate_state(1)[0])
+            random.seed(worker_seed)
+            np.random.seed(worker_seed)
+            torch.manual_seed(worker_seed)
         env = gym.make(env_id, **kwargs)
         if hasattr(env.unwrapped, "get_state_dict"):
             from mani_skill.utils.wrappers.gymnasium import CPUGymWrapper

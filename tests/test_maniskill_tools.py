@@ -1,4 +1,5 @@
 """ManiSkill's own recording, replay and wrappers on our envs."""
+import importlib.metadata
 import json
 
 import gymnasium as gym
@@ -66,6 +67,9 @@ def test_replay_trajectory_by_env_states_and_by_actions(tmp_path, env_id):
 
 
 def test_record_episode_with_info_on_video(tmp_path):
+    # mani-skill 3.0.1 calls float() on size-1 arrays there, which numpy 2.4 refuses: the package holds numpy below it
+    numpy_pin = next(r for r in importlib.metadata.requires("asymdex_ms") if r.startswith("numpy"))
+    assert "<2.4" in numpy_pin and tuple(int(v) for v in np.__version__.split(".")[:2]) < (2, 4)
     env = RecordEpisode(make("BottleCap-v1", render_mode="rgb_array"), str(tmp_path), save_trajectory=False,
                         info_on_video=True, video_fps=30)  # fmt: skip
     env.reset(seed=0)

@@ -195,6 +195,33 @@ def test_a_killed_run_resumes_without_logging_an_update_twice(tmp_path):
     ppo.train(ppo.Args(resume=str(tmp_path / "killed"), total_timesteps=(saved + 2) * 128))
     rows = [int(r["update"]) for r in csv.DictReader(open(tmp_path / "killed" / "progress.csv"))]
     assert rows == list(range(1, saved + 3))
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+    events = EventAccumulator(str(tmp_path / "killed"))
+    events.Reload()
+    steps = [e.step for e in events.Scalars("train/kl")]
+    assert steps == [128 * u for u in range(1, saved + 3)]  # TensorBoard dropped the lost updates too
+
+
+def test_same_seed_runs_on_a_real_task_are_the_same(tmp_path):
+    """Through auto-resets (episodes of 12 steps in 3 updates of 16): the CPU workers are seeded by the run."""
+    args = dict(env_id="Switch-v1", runs_dir=str(tmp_path), num_envs=2, num_steps=16, total_timesteps=96,
+                sim_backend="cpu", env_kwargs=dict(max_episode_steps=12))  # fmt: skip
+    first = ppo.train(ppo.Args(exp_name="first", **args))
+    second = ppo.train(ppo.Args(exp_name="second", **args))
+    a, b = _params(first)[0], _params(second)[0]
+    assert all(torch.equal(a[k], b[k]) for k in a)
+
+
+def test_building_cpu_envs_leaves_the_trainer_as_it_was():
+    """gymnasium builds the first env in the trainer's process too: it must not take the trainer's signals, RNG or
+    threads (only worker processes ignore SIGINT/SIGTERM and reseed)."""
+    handlers = {s: signal.getsignal(s) for s in (signal.SIGINT, signal.SIGTERM)}
+    rng, threads = torch.get_rng_state(), torch.get_num_threads()
+    envs = Envs(TOY, {}, 1, gpu=False, seed=3)
+    envs.close()
+    assert {s: signal.getsignal(s) for s in handlers} == handlers
+    assert torch.equal(torch.get_rng_state(), rng) and torch.get_num_threads() == threads
 
 
 def test_a_second_trainer_on_the_same_run_is_refused(tmp_path):
@@ -234,14 +261,14 @@ def test_periodic_checkpoints_are_kept(tmp_path):
 
 
 def test_resume_on_a_real_task_restores_the_envs_exactly(tmp_path):
-    """What resume guarantees on a simulated task (README, "Resuming a run"): two fresh runs with the same seed are
-    the same, through auto-resets; a restored env shows the observation the original showed, ends its episode at the
-    same step and starts the next episode in the same state. (Within an episode the continuation may drift: PhysX's
-    contact warm start is in no state.)"""
+    """What resume guarantees on a simulated task (README, "Resuming a run"), here one with observation noise: two
+    fresh runs with the same seed are the same, through auto-resets; a restored env shows the observation the
+    original showed, ends its episode at the same step and starts the next episode in the same state, noise included.
+    (Within an episode the continuation may drift: PhysX's contact warm start is in no state.)"""
     g = torch.Generator().manual_seed(0)
-    actions = [torch.rand(2, 26, generator=g) * 2 - 1 for _ in range(10)]
+    actions = [torch.rand(2, 22, generator=g) * 2 - 1 for _ in range(10)]
     kwargs = dict(max_episode_steps=6, obs_mode="state")
-    a, b = (Envs("BlockInCup-v1", kwargs, 2, gpu=False, seed=4) for _ in range(2))
+    a, b = (Envs("BlockInCupArm-v1", kwargs, 2, gpu=False, seed=4) for _ in range(2))
     try:
         a.reset(seed=4)
         b.reset(seed=4)

@@ -106,9 +106,22 @@ def test_set_state_dict_takes_numpy_as_trajectory_files_hold(env):
     assert torch.allclose(env.unwrapped.get_obs(), obs, atol=1e-5)
 
 
+def test_a_flat_state_sets_the_simulation(env):
+    """ManiSkill's set_state (a flat vector, as in reset_to_env_states) rebuilds the simulation part only."""
+    env.reset(seed=0)
+    env.step(torch.full((1, 26), 0.5))
+    flat, block = env.unwrapped.get_state(), env.unwrapped.block.pose.p.clone()
+    env.step(torch.full((1, 26), -0.5))
+    env.unwrapped.set_state(flat)
+    assert torch.allclose(env.unwrapped.block.pose.p, block, atol=1e-6)
+    env.reset(options={"reset_to_env_states": {"env_states": flat}})
+    assert torch.allclose(env.unwrapped.block.pose.p, block, atol=1e-6)
+
+
 def test_boolean_kwargs_from_strings():
     assert make(observation_noise="False").unwrapped.observation_noise is False
-    assert make(env_id="TwistLid-v1", action_noise="0", randomize_friction="no").unwrapped.action_noise is False
+    twist = make(env_id="TwistLid-v1", action_noise="0", randomize_friction="no").unwrapped
+    assert twist.action_noise is False and twist.randomize_friction is False
     assert make(observation_noise="true").unwrapped.observation_noise is True
     with pytest.raises(ValueError, match="observation_noise must be true or false"):
         make(observation_noise="maybe")
@@ -140,7 +153,7 @@ def test_observation_noise_is_drawn_once_per_step_and_saved():
 
 def test_each_component_gets_the_noise_of_its_kind():
     """Joints and hand poses (position and orientation) are noised, object poses in position only, velocities not."""
-    env = make("BlockInCupArm-v1", space="rel")
+    env = make("BlockInCup-v1", space="rel", observation_noise=True)
     u = env.unwrapped
     env.reset(seed=0)
     kinds = {}
@@ -149,6 +162,7 @@ def test_each_component_gets_the_noise_of_its_kind():
         kinds[name] = (bool(diff[:, :3].abs().max() > 1e-4), bool(diff[:, 3:].abs().max() > 1e-4))
     env.close()
     assert kinds["dominant_qpos"] == kinds["facilitating_qpos"] == (True, True)
+    assert kinds["dominant_qvel"] == kinds["facilitating_qvel"] == (False, False)
     assert kinds["dominant_base_in_P_f"] == (True, True)
     assert kinds["dominant_object_in_P_f"] == (True, False)
     assert kinds["facilitating_object_in_facilitating_base"] == (True, False)  # once read as a hand pose

@@ -349,7 +349,7 @@ class BimanualEnv(GraspPhase, BaseEnv):
 
     def _checked_env_idx(self, env_idx) -> torch.Tensor:
         """A partial reset's env indices as a tensor, or a ValueError before anything is reset."""
-        idx = torch.as_tensor(common.to_numpy(env_idx) if torch.is_tensor(env_idx) else np.asarray(env_idx))
+        idx = env_idx if torch.is_tensor(env_idx) else torch.as_tensor(np.asarray(env_idx))
         if idx.ndim != 1 or idx.numel() == 0 or idx.is_floating_point() or idx.dtype == torch.bool:
             raise ValueError(f"options['env_idx'] must be a non-empty 1-d list of env indices in [0, {self.num_envs}), got {env_idx!r}")
         if idx.min() < 0 or idx.max() >= self.num_envs:
@@ -366,6 +366,17 @@ class BimanualEnv(GraspPhase, BaseEnv):
             else:
                 self._noise_generator.manual_seed(self._noise_seed)
         return self._noise_generator
+
+    def get_rng_state(self) -> dict:
+        """The randomization noise generator's seed and state (one for all envs, so not in ``get_state_dict``):
+        with ``set_rng_state`` a restored env draws the same noise as the original (``vec_env.snapshot``)."""
+        generator = self._noise_generator
+        return dict(seed=self._noise_seed, generator=None if generator is None else generator.get_state())
+
+    def set_rng_state(self, state: dict):
+        self._noise_seed, self._noise_generator = state["seed"], None
+        if state["generator"] is not None:
+            self.noise_generator.set_state(state["generator"])
 
     def get_info(self):
         if self.phase == "grasp":
@@ -499,12 +510,16 @@ class BimanualEnv(GraspPhase, BaseEnv):
     def set_state_dict(self, state: dict, env_idx: torch.Tensor = None):
         """Restore ``get_state_dict()`` (torch or numpy, as in ManiSkill's trajectory files) for all envs, or for
         ``env_idx`` with one row per index. The whole state is checked against this env (task, space, shapes,
-        finite values) before anything is written, so a state that does not fit raises and changes nothing."""
+        finite values) before anything is written, so a state that does not fit raises and changes nothing. A state
+        without ``task`` (ManiSkill's ``set_state`` of a flat vector rebuilds only the simulation) sets the
+        simulation and leaves the targets as they are."""
         if env_idx is not None:
             env_idx = self._checked_env_idx(env_idx)
         state = self._checked_state(state, self.num_envs if env_idx is None else len(env_idx))
-        task = state.pop("task")
+        task = state.pop("task", None)
         super().set_state_dict(state, env_idx)
+        if task is None:
+            return
         idx = slice(None) if env_idx is None else env_idx
         self._prev_action[idx] = task["prev_action"]
         for r in ROLES:
@@ -513,10 +528,10 @@ class BimanualEnv(GraspPhase, BaseEnv):
             self._base_target[r][1][idx] = target[:, 3:]
             self._finger_target[r][idx] = task[f"{r}_finger_target"]
             self._base_joint_target[r][idx] = task[f"{r}_base_joint_target"]
-            self._unreachable[r][idx] = task[f"{r}_unreachable"].view(-1)
+            self._unreachable[r][idx] = task[f"{r}_unreachable"].reshape(-1)
         for name in self._saved_buffers():
             buffer = getattr(self, name)
-            buffer[idx] = task[name].view(-1, *buffer.shape[1:])
+            buffer[idx] = task[name].reshape(-1, *buffer.shape[1:])
         for name, noise in self._observation_noise.items():
             noise[idx] = task["observation_noise"][name]
         if self.randomize_friction:
@@ -524,9 +539,12 @@ class BimanualEnv(GraspPhase, BaseEnv):
             self._friction.apply(env_idx, task["friction"])
 
     def _checked_state(self, state: dict, rows: int) -> dict:
-        """``state`` as torch tensors on the sim device, if it has exactly this env's entries, each with ``rows``
-        rows (a single row may come unbatched) of this env's widths and finite values; else a ValueError."""
+        """``state`` as torch tensors on the sim device, if it has exactly this env's entries (or only the
+        simulation's), each with ``rows`` rows (a single row may come unbatched) of this env's widths and finite
+        values; else a ValueError."""
         expected = self.get_state_dict()
+        if isinstance(state, dict) and "task" not in state:
+            expected = {k: v for k, v in expected.items() if k in ("actors", "articulations")}
 
         def check(value, reference, path: str):
             if isinstance(reference, dict):
@@ -537,9 +555,10 @@ class BimanualEnv(GraspPhase, BaseEnv):
                 return {k: check(value[k], reference[k], f"{path}/{k}") for k in reference}
             t = value.detach() if torch.is_tensor(value) else torch.as_tensor(np.asarray(value))
             t = t.to(self.device)
-            if t.ndim == reference.ndim - 1 and rows == 1:  # one env's row, unbatched
-                t = t.unsqueeze(0)
             shape = (rows, *reference.shape[1:])
+            per_env = int(np.prod(shape[1:]))
+            if t.numel() == rows * per_env and (rows == 1 or (t.ndim >= 1 and len(t) == rows)):
+                t = t.reshape(shape)  # one env's row unbatched, or the same numbers per env laid out as (N,) / (N, k)
             if tuple(t.shape) != shape:
                 raise ValueError(f"state{path} has shape {tuple(t.shape)}; {type(self).__name__} (space "
                                  f"{self.space.name!r}) takes {shape}")  # fmt: skip

@@ -14,6 +14,7 @@ from mani_skill.utils.structs.pose import Pose
 
 from asymdex_ms.envs import se3
 from asymdex_ms.envs.building import place_at_rest
+from asymdex_ms.envs.randomization import add_observation_noise
 from asymdex_ms.envs.relative_control import relative_pose
 from asymdex_ms.envs.spaces import ROLES
 from asymdex_ms.grasp import acquisition
@@ -231,7 +232,8 @@ class GraspPhase:
     def grasp_observation(self, role: str) -> torch.Tensor:
         """What the grasp policy of a role observes: ``grasp_state`` with this step's observation noise if it is on
         (its joints and the object's position, as the same kinds are in the spaces)."""
-        return self.observed(f"{role}_grasp")
+        value, noise = self.grasp_state(role), self._observation_noise.get(f"{role}_grasp")
+        return value if noise is None else add_observation_noise("grasp", value, noise)
 
     def evaluate_grasp(self) -> dict:
         """The grasp phase's episode ends at step ``GRASP_STEPS``: a success if every grasp is firm then, a
