@@ -427,8 +427,6 @@ def train(args: Args) -> Path:
             raise UserError(f"{run_dir} already holds a run: continue it with --resume {run_dir}, or pick another --exp-name")
         cli.check_can_make_dir(run_dir)
 
-    if args.sim_backend == "cpu":  # the cores the env workers leave to the learner
-        torch.set_num_threads(max(1, (os.cpu_count() or 1) - args.num_envs))
     random.seed(args.seed)
     np.random.seed(args.seed)
     torch.manual_seed(args.seed)
@@ -514,6 +512,10 @@ def _train(args: Args, envs: Envs, run_dir: Path, resume_state, batch_size: int,
         f"({num_updates} updates" + (f", resuming after update {update}" if update else "") + f") | run dir {run_dir}",
         flush=True,
     )
+    # CPU runs: the learner's per-step forward passes are small and share the cores with the env workers, so they
+    # run on one thread; during the update the workers wait, and the learner takes every core
+    cpu = args.sim_backend == "cpu"
+    rollout_threads, update_threads = (1, os.cpu_count() or 1) if cpu else (torch.get_num_threads(),) * 2
     progress = tqdm(total=num_updates * batch_size, initial=update * batch_size, desc=args.exp_name, unit="step")
     between_updates = False  # where a stop signal was acted on: after an update, the envs' state is saved too
     try:
@@ -521,6 +523,7 @@ def _train(args: Args, envs: Envs, run_dir: Path, resume_state, batch_size: int,
             while update < num_updates:
                 start = time.perf_counter()
                 finished = dict(ret=[], length=[], success=[])
+                torch.set_num_threads(rollout_threads)
                 # ---- rollout
                 for t in range(args.num_steps):
                     with torch.no_grad():
@@ -553,6 +556,7 @@ def _train(args: Args, envs: Envs, run_dir: Path, resume_state, batch_size: int,
                     if stop.signum:  # mid-rollout: save the last completed update, without the envs' state
                         raise cli.Interrupted(stop.signum)
                 rollout_time = time.perf_counter() - start
+                torch.set_num_threads(update_threads)
                 # ---- GAE (time-limit truncations bootstrap from next_values; terminations do not)
                 advantages, returns = compute_gae(
                     b_rewards, b_values, b_terminated, b_ended, b_next_values, args.gamma, args.gae_lambda

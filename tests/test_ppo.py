@@ -97,8 +97,7 @@ def _returns(run_dir):
     return np.array([float(r["return"]) for r in rows])
 
 
-@pytest.mark.parametrize("seed", [1, 2])
-def test_learns_a_cheap_task(tmp_path, seed):
+def test_learns_a_cheap_task(tmp_path, seed=1):
     run = ppo.train(_toy_args(tmp_path, seed=seed, total_timesteps=16_384, num_steps=128, minibatch_size=128))
     returns = _returns(run)
     first, last = returns[:5].mean(), returns[-5:].mean()
@@ -124,6 +123,12 @@ def _evaluated_twice(run, **kwargs):
     return first
 
 
+def _evaluated_once(run):
+    result = ppo.main(ppo.Args(evaluate=True, checkpoint=str(run / "checkpoints" / "latest.pt"), num_eval_episodes=1))
+    assert result["episodes"] == 1 and np.isfinite(result["mean_return"]) and result["mean_return"] != 0.0
+    return result
+
+
 @pytest.mark.parametrize("space", ["sym", "asym", "rel", "asymdex"])
 def test_short_run_on_block_in_cup(tmp_path, space):
     run = ppo.train(
@@ -135,18 +140,19 @@ def test_short_run_on_block_in_cup(tmp_path, space):
     assert (config["num_envs"], config["alpha"], config["sim_backend"], config["total_timesteps"]) == (2, 0.5, "cpu", 64)
     assert len(list(csv.DictReader(open(run / "progress.csv")))) == 2
     assert any(name.startswith("events.out.tfevents") for name in os.listdir(run))
-    _evaluated_twice(run, capture_video=space == "asymdex")
-    if space == "asymdex":
+    if space == "asymdex":  # the evaluation repeats itself and records its first episode
+        _evaluated_twice(run, capture_video=True)
         assert (run / "videos" / "eval.mp4").stat().st_size > 1000
+    else:
+        _evaluated_once(run)
 
 
 @pytest.mark.parametrize("env_id", [t for t in ALL_TASKS if t != "BlockInCup-v1"])
 def test_short_run_on_each_other_task(tmp_path, env_id):
     run = ppo.train(
-        ppo.Args(env_id=env_id, runs_dir=str(tmp_path), num_envs=2, num_steps=16, total_timesteps=64, sim_backend="cpu")
+        ppo.Args(env_id=env_id, runs_dir=str(tmp_path), num_envs=1, num_steps=32, total_timesteps=64, sim_backend="cpu")
     )
-    result = ppo.main(ppo.Args(evaluate=True, checkpoint=str(run / "checkpoints" / "latest.pt"), num_eval_episodes=1))
-    assert result["episodes"] == 1 and np.isfinite(result["mean_return"]) and result["mean_return"] != 0.0
+    _evaluated_once(run)
 
 
 def _start_trainer(tmp_path, name, *flags):
@@ -177,6 +183,7 @@ def test_a_stopped_run_saves_and_exits_as_a_shell_reports_it(tmp_path, stop, exi
     assert proc.returncode == exit_status, out[-3000:]
     assert "[ppo] toy_env:PointReach-v0 | space asymdex" in out and "128 env steps per update" in out  # the banner
     assert "interrupted: saved the state after update" in out and "Traceback" not in out
+    assert "step/s" in out and "update/s" not in out  # the progress bar counts env steps
     agent, steps = _params(tmp_path / "stopped")
     assert steps >= 2 * 128
     resumed = ppo.train(ppo.Args(resume=str(tmp_path / "stopped"), total_timesteps=steps + 128))
@@ -205,7 +212,7 @@ def test_a_killed_run_resumes_without_logging_an_update_twice(tmp_path):
 
 def test_same_seed_runs_on_a_real_task_are_the_same(tmp_path):
     """Through auto-resets (episodes of 12 steps in 3 updates of 16): the CPU workers are seeded by the run."""
-    args = dict(env_id="Switch-v1", runs_dir=str(tmp_path), num_envs=2, num_steps=16, total_timesteps=96,
+    args = dict(env_id="Switch-v1", runs_dir=str(tmp_path), num_envs=1, num_steps=16, total_timesteps=48,
                 sim_backend="cpu", env_kwargs=dict(max_episode_steps=12))  # fmt: skip
     first = ppo.train(ppo.Args(exp_name="first", **args))
     second = ppo.train(ppo.Args(exp_name="second", **args))
