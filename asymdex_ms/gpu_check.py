@@ -5,7 +5,8 @@ For every task, on ManiSkill's GPU sim (``physx_cuda``):
   partial resets of a random half of the envs (``env_idx``) every 100 steps; every observation and reward must be
   finite, and after each reset the held objects must stay put (no explosion: a calm first 10 zero-action steps);
 - a state-dict round trip, for all envs and for a random half (``env_idx``);
-- the drift of env 0 against the CPU sim over 20 steps of the same actions, from the same state;
+- the drift of env 0 against the CPU sim over 20 steps of the same actions, from the same state (randomization
+  off, since the two sims draw their noise from different generators);
 - env steps/s at 256, 1024 and 4096 envs, and the PhysX share of the step;
 then ``python -m asymdex_ms.ppo`` on BlockInCup-v1 with its GPU defaults for ~60 s, and its steps/s.
 Everything goes to ``gpu_check.json`` (and the log to stdout). ``--dry-run`` runs the same code on the CPU sim with
@@ -119,14 +120,12 @@ def stress(env_id: str, sizes: Sizes, seed: int = 0) -> dict:
         env.step(_actions(env, generator))
     u.set_state_dict(_rows_of(state, half), env_idx=half)
     partial = float((u.get_obs()[half] - obs[half]).abs().max())
-    env_state = _state_row(u.get_state_dict(), 0)
     env.close()
     return dict(
         envs=sizes.envs, steps=sizes.steps, nonfinite=nonfinite, resets=resets,
         max_object_move_after_reset_m=max(r["max_object_move_m"] for r in resets),
         fell_after_reset=sum(r["fell"] for r in resets),
         state_round_trip_max_obs_error=round_trip, partial_state_round_trip_max_obs_error=partial,
-        env0_state=env_state,
     )  # fmt: skip
 
 
@@ -138,18 +137,15 @@ def _state_row(state, i: int):
     return {k: _state_row(v, i) for k, v in state.items()} if isinstance(state, dict) else state[i : i + 1].cpu()
 
 
-def drift(env_id: str, sizes: Sizes, env0_state: dict, steps: int = 20, seed: int = 0) -> dict:
-    """Env 0 of the GPU sim against the CPU sim: both set to the same state, then the same actions."""
-    gpu = _make(env_id, sizes.envs, sizes.backend)
-    cpu = _make(env_id, 1, "physx_cpu")
+def drift(env_id: str, sizes: Sizes, steps: int = 20, seed: int = 0) -> dict:
+    """Env 0 of the GPU sim against the CPU sim, from the same state with the same actions (randomization off: the
+    two sims draw their noise from different generators)."""
+    calm = dict(observation_noise=False, action_noise=False, randomize_friction=False)
+    gpu, cpu = _make(env_id, sizes.envs, sizes.backend, **calm), _make(env_id, 1, "physx_cpu", **calm)
     gpu.reset(seed=seed)
     cpu.reset(seed=seed)
-    device = gpu.unwrapped.device
-    everyone = _rows_of(env0_state, torch.zeros(sizes.envs, dtype=torch.long))
-    gpu.unwrapped.set_state_dict({k: _to(v, device) for k, v in everyone.items()})
-    cpu.unwrapped.set_state_dict(env0_state)
-    generator = torch.Generator().manual_seed(seed)
-    errors = []
+    cpu.unwrapped.set_state_dict(_state_row(gpu.unwrapped.get_state_dict(), 0))
+    device, generator, errors = gpu.unwrapped.device, torch.Generator().manual_seed(seed), []
     for _ in range(steps):
         a = torch.rand(1, gpu.action_space.shape[1], generator=generator) * 2 - 1
         obs_gpu, *_ = gpu.step(a.expand(sizes.envs, -1).to(device))
@@ -158,10 +154,6 @@ def drift(env_id: str, sizes: Sizes, env0_state: dict, steps: int = 20, seed: in
     gpu.close()
     cpu.close()
     return dict(steps=steps, max_obs_difference_per_step=errors)
-
-
-def _to(state, device):
-    return {k: _to(v, device) for k, v in state.items()} if isinstance(state, dict) else state.to(device)
 
 
 def speed(env_id: str, num_envs: int, backend: str, steps: int, seed: int = 0) -> dict:
@@ -243,8 +235,7 @@ def main(args: Args) -> dict:
     )  # fmt: skip
     for env_id in tasks:
         print(f"[gpu_check] {env_id}: {sizes.envs} envs on {sizes.backend}", flush=True)
-        checked = stress(env_id, sizes)
-        row = dict(checked, drift=drift(env_id, sizes, checked.pop("env0_state")))
+        row = dict(stress(env_id, sizes), drift=drift(env_id, sizes))
         row["speed"] = [speed(env_id, n, sizes.backend, sizes.speed_steps) for n in sizes.speed_envs]
         result["tasks"][env_id] = row
         print(f"[gpu_check] {env_id}: nonfinite {row['nonfinite']}, fell after reset {row['fell_after_reset']}, "
