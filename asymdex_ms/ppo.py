@@ -459,6 +459,14 @@ def _train(args: Args, envs: Envs, run_dir: Path, resume_state, batch_size: int,
     tmp.write_text(json.dumps(asdict(args), indent=1))
     os.replace(tmp, run_dir / "config.json")
     num_envs, device = args.num_envs, envs.device
+    # CPU runs: the learner's per-step forward passes are small and share the cores with the env workers, so they
+    # run on one thread; during the update the workers wait, and the learner takes every core. Set before the
+    # agent is made: its initialization's rounding depends on the thread count, and a run must not depend on the
+    # caller's.
+    caller_threads = torch.get_num_threads()
+    cpu = args.sim_backend == "cpu"
+    rollout_threads, update_threads = (1, os.cpu_count() or 1) if cpu else (caller_threads,) * 2
+    torch.set_num_threads(update_threads)
     agent = Agent(envs.obs_dim, envs.act_dim, args).to(device)
     optimizer = torch.optim.Adam(agent.parameters(), lr=args.learning_rate, eps=1e-5)
     minibatch_size = min(args.minibatch_size, batch_size)
@@ -512,10 +520,6 @@ def _train(args: Args, envs: Envs, run_dir: Path, resume_state, batch_size: int,
         f"({num_updates} updates" + (f", resuming after update {update}" if update else "") + f") | run dir {run_dir}",
         flush=True,
     )
-    # CPU runs: the learner's per-step forward passes are small and share the cores with the env workers, so they
-    # run on one thread; during the update the workers wait, and the learner takes every core
-    cpu = args.sim_backend == "cpu"
-    rollout_threads, update_threads = (1, os.cpu_count() or 1) if cpu else (torch.get_num_threads(),) * 2
     progress = tqdm(total=num_updates * batch_size, initial=update * batch_size, desc=args.exp_name, unit="step")
     between_updates = False  # where a stop signal was acted on: after an update, the envs' state is saved too
     try:
@@ -625,6 +629,7 @@ def _train(args: Args, envs: Envs, run_dir: Path, resume_state, batch_size: int,
     finally:
         progress.close()
         logs.close()
+        torch.set_num_threads(caller_threads)
 
 
 def load_agent(checkpoint) -> tuple:

@@ -81,8 +81,13 @@ def _params(run_dir):
 
 
 def test_resume_gives_the_same_parameters(tmp_path):
+    caller = torch.get_num_threads()
+    torch.set_num_threads(1)  # a run must not depend on its caller's thread count (the agent's init rounds by it)
     straight = ppo.train(_toy_args(tmp_path, exp_name="straight"))
+    assert torch.get_num_threads() == 1  # and leaves it as it was
+    torch.set_num_threads(2)
     ppo.train(_toy_args(tmp_path, exp_name="halves", total_timesteps=128 * 3))
+    torch.set_num_threads(caller)
     halves = ppo.train(ppo.Args(resume=str(tmp_path / "halves"), total_timesteps=128 * 6))
     a, steps_a = _params(straight)
     b, steps_b = _params(halves)
