@@ -133,10 +133,6 @@ def _rows_of(state, idx):
     return {k: _rows_of(v, idx) for k, v in state.items()} if isinstance(state, dict) else state[idx]
 
 
-def _state_row(state, i: int):
-    return {k: _state_row(v, i) for k, v in state.items()} if isinstance(state, dict) else state[i : i + 1].cpu()
-
-
 def drift(env_id: str, sizes: Sizes, steps: int = 20, seed: int = 0) -> dict:
     """Env 0 of the GPU sim against the CPU sim, from the same state with the same actions (randomization off: the
     two sims draw their noise from different generators)."""
@@ -144,7 +140,7 @@ def drift(env_id: str, sizes: Sizes, steps: int = 20, seed: int = 0) -> dict:
     gpu, cpu = _make(env_id, sizes.envs, sizes.backend, **calm), _make(env_id, 1, "physx_cpu", **calm)
     gpu.reset(seed=seed)
     cpu.reset(seed=seed)
-    cpu.unwrapped.set_state_dict(_state_row(gpu.unwrapped.get_state_dict(), 0))
+    cpu.unwrapped.set_state_dict(_rows_of(gpu.unwrapped.get_state_dict(), slice(0, 1)))  # env 0
     device, generator, errors = gpu.unwrapped.device, torch.Generator().manual_seed(seed), []
     for _ in range(steps):
         a = torch.rand(1, gpu.action_space.shape[1], generator=generator) * 2 - 1
