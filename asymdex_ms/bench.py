@@ -1,9 +1,10 @@
 """Speed benchmark: ``python -m asymdex_ms.bench --env-id BlockInCup-v1``.
 
 For each space, one CPU env is stepped with uniform random actions and timed. Reported per space:
-control steps/s, and the share of step time spent inside PhysX (the scene's physics step / total
-env.step time; 1.0 is the physical limit, everything else is our Python: controller,
-observations, reward, evaluation). Steps after which an episode ended are followed by a reset,
+control steps/s, the share of step time spent inside PhysX (the scene's physics step / total
+env.step time; 1.0 is the physical limit, everything else is Python: controller,
+observations, reward, evaluation, ManiSkill's own step), and the share spent tracking the hand base
+targets (both hands' ``track_base``: the arms' IK, the Shadow hands' wrist solve). Steps after which an episode ended are followed by a reset,
 which is not timed. ``--busy N`` times each space again with N busy-loop processes running beside it,
 and reports that speed and its ratio to the idle one.
 """
@@ -59,9 +60,11 @@ def busy_processes(n: int, seconds: float = 3600.0):
             proc.join()
 
 
-def _time_steps(env, physics: list, steps: int, generator: torch.Generator) -> tuple:
-    """(steps/s, PhysX share) of ``steps`` random-action steps; a reset after an episode ends is not timed."""
-    physics[0], total = 0.0, 0.0
+def _time_steps(env, timers: dict, steps: int, generator: torch.Generator) -> tuple:
+    """(steps/s, share of each timer) of ``steps`` random-action steps; a reset after an episode ends is not timed."""
+    for name in timers:
+        timers[name] = 0.0
+    total = 0.0
     for _ in range(steps):
         action = torch.rand(env.action_space.shape, generator=generator) * 2 - 1
         t = time.perf_counter()
@@ -69,30 +72,36 @@ def _time_steps(env, physics: list, steps: int, generator: torch.Generator) -> t
         total += time.perf_counter() - t
         if (terminated | truncated).any():
             env.reset()
-    return steps / total, physics[0] / total
+    return steps / total, {name: spent / total for name, spent in timers.items()}
+
+
+def _timed(function, timers: dict, name: str):
+    def timed(*args, **kwargs):
+        t = time.perf_counter()
+        result = function(*args, **kwargs)
+        timers[name] += time.perf_counter() - t
+        return result
+
+    return timed
 
 
 def bench_space(env_id: str, space: str, steps: int, seed: int, busy: int = 0) -> dict:
     env = gym.make(env_id, num_envs=1, space=space, sim_backend="cpu", obs_mode="state")
     u = env.unwrapped
-    physics = [0.0]
-    step_scene = u.scene.step
-
-    def timed_scene_step():
-        t = time.perf_counter()
-        step_scene()
-        physics[0] += time.perf_counter() - t
-
-    u.scene.step = timed_scene_step
+    timers = dict(physics=0.0, base_tracking=0.0)
+    u.scene.step = _timed(u.scene.step, timers, "physics")
+    for agent in (u.dominant, u.facilitating):
+        agent.track_base = _timed(agent.track_base, timers, "base_tracking")
     env.reset(seed=seed)
     generator = torch.Generator().manual_seed(seed)
     env.step(torch.zeros(env.action_space.shape))  # warm-up
-    steps_per_s, share = _time_steps(env, physics, steps, generator)
-    row = dict(env_id=env_id, space=space, steps_per_s=steps_per_s, physx_share=share)
+    steps_per_s, shares = _time_steps(env, timers, steps, generator)
+    row = dict(env_id=env_id, space=space, steps_per_s=steps_per_s, physx_share=shares["physics"])
+    row.update(base_tracking_share=shares["base_tracking"])
     if busy:
         with busy_processes(busy):
             time.sleep(0.5)  # let them start
-            busy_steps_per_s, _ = _time_steps(env, physics, steps, generator)
+            busy_steps_per_s, _ = _time_steps(env, timers, steps, generator)
         row.update(busy=busy, busy_steps_per_s=busy_steps_per_s, busy_ratio=busy_steps_per_s / steps_per_s)
     env.close()
     return row
@@ -110,9 +119,9 @@ def main(args: Args) -> list:
         raise cli.UserError(f"--busy must be 0 or more, got {args.busy}")
     rows = [bench_space(args.env_id, s, args.steps, args.seed, args.busy) for s in args.spaces]
     busy = f" {'busy steps/s':>13} {'ratio':>6}" if args.busy else ""
-    print(f"{'space':<9} {'steps/s':>8} {'PhysX share':>12}" + busy)
+    print(f"{'space':<9} {'steps/s':>8} {'PhysX share':>12} {'base tracking':>14}" + busy)
     for r in rows:
-        line = f"{r['space']:<9} {r['steps_per_s']:>8.1f} {r['physx_share']:>12.2f}"
+        line = f"{r['space']:<9} {r['steps_per_s']:>8.1f} {r['physx_share']:>12.2f} {r['base_tracking_share']:>14.2f}"
         print(line + (f" {r['busy_steps_per_s']:>13.1f} {r['busy_ratio']:>6.2f}" if args.busy else ""))
     if args.json_out:
         with open(args.json_out, "w") as f:

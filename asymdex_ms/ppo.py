@@ -227,7 +227,7 @@ class Agent(nn.Module):
 
     def dist(self, obs):
         mean = self.actor(self.obs_rms(obs))
-        return torch.distributions.Normal(mean, self.log_std.exp().expand_as(mean))
+        return torch.distributions.Normal(mean, self.log_std.exp().expand_as(mean), validate_args=False)
 
     def act(self, obs, deterministic: bool = False):
         return self.actor(self.obs_rms(obs)) if deterministic else self.dist(obs).sample()
@@ -529,13 +529,14 @@ def _train(args: Args, envs: Envs, run_dir: Path, resume_state, batch_size: int,
                 finished = dict(ret=[], length=[], success=[])
                 torch.set_num_threads(rollout_threads)
                 # ---- rollout
+                with torch.no_grad():
+                    value = agent.value(obs)
                 for t in range(args.num_steps):
                     with torch.no_grad():
                         dist = agent.dist(obs)
                         action = dist.sample()
                         b_logprobs[t] = dist.log_prob(action).sum(-1)
-                        b_values[t] = agent.value(obs)
-                    b_obs[t], b_actions[t] = obs, action
+                    b_obs[t], b_actions[t], b_values[t] = obs, action, value
                     obs, reward, terminated, truncated, done, final_obs, success = envs.step(action)
                     obs, reward, final_obs = obs.to(device), reward.to(device), final_obs.to(device)
                     if not (torch.isfinite(obs).all() and torch.isfinite(reward).all()):
@@ -543,14 +544,15 @@ def _train(args: Args, envs: Envs, run_dir: Path, resume_state, batch_size: int,
                             f"the env returned a NaN or infinite observation or reward in update {update + 1}; stopped "
                             f"without saving: {checkpoints / 'latest.pt'} keeps the last good checkpoint"
                         )
+                    done = done.to(device)
                     with torch.no_grad():
-                        # bootstrap from the state after the step; the episode's final state if it was cut by time
-                        b_next_values[t] = agent.value(final_obs)
+                        # V of the next step's state, and the bootstrap: the episode's final state where one ended
+                        value = agent.value(obs)
+                        b_next_values[t] = torch.where(done, agent.value(final_obs), value) if done.any() else value
                     b_rewards[t], b_terminated[t], b_ended[t] = reward, terminated.to(device).float(), done.to(device).float()
                     ep_return += reward
                     ep_length += 1
                     ep_success |= success.to(device)
-                    done = done.to(device)
                     if done.any():
                         finished["ret"] += ep_return[done].tolist()
                         finished["length"] += ep_length[done].tolist()

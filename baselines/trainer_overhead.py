@@ -1,15 +1,20 @@
-"""Trainer overhead: env steps/s while training vs the same envs stepped alone, in one run.
+"""Trainer overhead and scaling: env steps/s while training vs the same envs stepped alone, and training with
+``--num-envs`` envs vs with one, in one run.
 
     python baselines/trainer_overhead.py --env-id BlockInCup-v1 --num-envs 2 --steps 4096
 
-Both halves use the trainer's own ``Envs`` (CPU worker processes here, the GPU sim on a GPU), the
-same number of envs and the same number of env steps. The ratio is training / alone (goal >= 0.8).
+Every part uses the trainer's own ``Envs`` (CPU worker processes here, the GPU sim on a GPU) and the same number
+of env steps. ``ratio`` is training / alone at ``--num-envs`` (goal >= 0.8); ``scaling`` is training at
+``--num-envs`` / training with one env and otherwise the same run (goal >= 1.4 for 2 envs on 2 cores).
 """
 import csv
+import dataclasses
+import json
 import tempfile
 import time
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Optional
 
 import torch
 import tyro
@@ -25,8 +30,31 @@ class Args:
     num_envs: int = 2
     num_steps: int = 64
     steps: int = 4096
-    """env steps for each half"""
+    """env steps for each part"""
     sim_backend: str = "cpu"
+    json_out: Optional[str] = None
+    """also write the figures as JSON to this file"""
+
+
+def stepped_alone(train_args: ppo.Args, steps: int) -> float:
+    """Env steps/s of the trainer's envs under random actions, with no learner."""
+    run_args = ppo.resolved(train_args)
+    envs = Envs(train_args.env_id, ppo.make_env_kwargs(run_args), run_args.num_envs, run_args.sim_backend == "gpu")
+    envs.reset(seed=0)
+    start = time.perf_counter()
+    for _ in range(steps // run_args.num_envs):
+        envs.step(torch.rand(run_args.num_envs, envs.act_dim, device=envs.device) * 2 - 1)
+    elapsed = time.perf_counter() - start
+    envs.close()
+    return steps / elapsed
+
+
+def training(train_args: ppo.Args) -> float:
+    """Env steps/s of a training run, over all its updates (from its progress.csv)."""
+    with tempfile.TemporaryDirectory() as tmp:
+        run = ppo.train(dataclasses.replace(train_args, runs_dir=tmp))
+        per_update = [float(r["steps_per_s"]) for r in csv.DictReader(open(Path(run) / "progress.csv"))]
+    return len(per_update) / sum(1.0 / s for s in per_update)
 
 
 def main(args: Args) -> dict:
@@ -34,23 +62,19 @@ def main(args: Args) -> dict:
         env_id=args.env_id, space=args.space, num_envs=args.num_envs, num_steps=args.num_steps,
         total_timesteps=args.steps, sim_backend=args.sim_backend, checkpoint_freq=10**9,
     )  # fmt: skip
-    run_args = ppo.resolved(train_args)
-    num_envs = run_args.num_envs
-    envs = Envs(args.env_id, ppo.make_env_kwargs(run_args), num_envs, run_args.sim_backend == "gpu")
-    envs.reset(seed=0)
-    start = time.perf_counter()
-    for _ in range(args.steps // num_envs):
-        envs.step(torch.rand(num_envs, envs.act_dim, device=envs.device) * 2 - 1)
-    alone = args.steps / (time.perf_counter() - start)
-    envs.close()
-    with tempfile.TemporaryDirectory() as tmp:
-        train_args.runs_dir = tmp
-        run = ppo.train(train_args)
-        rows = list(csv.DictReader(open(Path(run) / "progress.csv")))
-        per_update = [float(r["steps_per_s"]) for r in rows]
-    training = len(per_update) / sum(1.0 / s for s in per_update)  # steps/s over all updates
-    result = dict(env_alone_steps_per_s=alone, training_steps_per_s=training, ratio=training / alone)
-    print(f"env alone {alone:.1f} steps/s, training {training:.1f} steps/s, ratio {training / alone:.2f}")
+    alone = stepped_alone(train_args, args.steps)
+    trained = training(train_args)
+    one_env = training(dataclasses.replace(train_args, num_envs=1, num_steps=args.num_steps * args.num_envs))
+    result = dict(
+        env_id=args.env_id, num_envs=args.num_envs, env_alone_steps_per_s=alone, training_steps_per_s=trained,
+        ratio=trained / alone, one_env_training_steps_per_s=one_env, scaling=trained / one_env,
+    )  # fmt: skip
+    print(
+        f"{args.num_envs} envs alone {alone:.1f} steps/s, training {trained:.1f} (ratio {trained / alone:.2f}); "
+        f"1 env training {one_env:.1f} (scaling {trained / one_env:.2f})"
+    )
+    if args.json_out:
+        Path(args.json_out).write_text(json.dumps(result, indent=1))
     return result
 
 

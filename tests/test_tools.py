@@ -21,7 +21,7 @@ def test_render_writes_a_real_video(tmp_path):
 def test_bench_reports_each_space():
     rows = bench.main(bench.Args(steps=5, spaces=["asymdex", "sym"]))
     assert [r["space"] for r in rows] == ["asymdex", "sym"]
-    assert all(r["steps_per_s"] > 0 and 0 < r["physx_share"] < 1 for r in rows)
+    assert all(r["steps_per_s"] > 0 and 0 < r["physx_share"] < 1 and 0 < r["base_tracking_share"] < 1 for r in rows)
 
 
 def _run(*args, timeout=600):

@@ -61,50 +61,53 @@ class ArmChain:
         as_tensor = lambda a: torch.tensor(np.asarray(a), dtype=torch.float32, device=device)  # noqa: E731
         self.origins, self.axes, self.tip = as_tensor(origins), as_tensor(axes), as_tensor(pending)
         self.lower, self.upper = as_tensor(lower), as_tensor(upper)
-        self._K = se3.skew(self.axes)  # (J, 3, 3) cross-product matrices of the joint axes
-        self._K2 = self._K @ self._K
-        self._eye = torch.eye(3, device=device)
+        # 4x4 cross-product matrices of the joint axes (zero last row and column): a joint's transform is
+        # I + sin(q) K + (1 - cos(q)) K^2 (Rodrigues), and its origin's transform times that is the link's
+        K = torch.zeros(len(self.joint_names), 4, 4, device=device)
+        K[:, :3, :3] = se3.skew(self.axes)
+        self._K, self._K2, self._eye = K, K @ K, torch.eye(4, device=device)
 
     def forward(self, q: torch.Tensor):
         """Tip pose (p (N, 3), R (N, 3, 3)) in the root frame, and each joint's axis and origin there
-        (N, J, 3) for the Jacobian."""
-        n = len(q)
-        # every joint's rotation at once (Rodrigues): I + sin(q) K + (1 - cos(q)) K^2
+        (N, J, 3) for the Jacobian.
+
+        All links' transforms are made in one batched product, then chained: one 4x4 product per joint. A joint
+        turns about its own axis, so its axis and origin in the root frame are those of the link it moves.
+        """
         s, c = q.sin()[..., None, None], q.cos()[..., None, None]
-        joint_R = self._eye + s * self._K + (1 - c) * self._K2
-        R = torch.eye(3, device=q.device).expand(n, 3, 3)
-        p = torch.zeros(n, 3, device=q.device)
-        axes, points = [], []
-        for i in range(len(self.joint_names)):
-            p = p + R @ self.origins[i, :3, 3]
-            R = R @ self.origins[i, :3, :3]
-            axes.append(R @ self.axes[i])
-            points.append(p)
-            R = R @ joint_R[:, i]
-        p = p + R @ self.tip[:3, 3]
-        return p, R @ self.tip[:3, :3], torch.stack(axes, 1), torch.stack(points, 1)
+        link = self.origins @ (self._eye + s * self._K + (1 - c) * self._K2)  # (N, J, 4, 4)
+        chained = [link[:, 0]]
+        for i in range(1, link.shape[1]):
+            chained.append(chained[-1] @ link[:, i])
+        T = torch.stack(chained, 1)
+        tip = T[:, -1] @ self.tip
+        axes = (T[..., :3, :3] @ self.axes.unsqueeze(-1)).squeeze(-1)
+        return tip[:, :3, 3], tip[:, :3, :3], axes, T[..., :3, 3]
 
     def pose(self, q: torch.Tensor):
         """Tip pose (p, q wxyz) in the root frame."""
         p, R, _, _ = self.forward(q)
         return p, se3.axis_angle_to_quaternion(se3.rotation_vector(R))
 
-    def solve(self, q, target_p, target_R, iters: int, damping: float = 0.05):
-        """Joint values near ``q`` that bring the tip towards (target_p, target_R) (root frame), by damped
-        least squares, clamped to the joint limits.
+    def solve(self, q, target_p, target_R, iters: int, tolerance: tuple, damping: float = 0.05):
+        """Joint values near ``q`` that bring the tip towards (target_p, target_R) (root frame), by at most
+        ``iters`` steps of damped least squares, clamped to the joint limits.
 
-        Returns the joint values and the remaining position (m) and rotation (rad) errors.
+        It stops early once every env's tip is within ``tolerance`` (m, rad) of its target: a target moves little
+        in one control step, so from the previous step's joint targets one or two steps usually suffice.
+        Returns the joint values, the tip pose (p, R) they reach, and its position (m) and rotation (rad) errors.
         """
         eye = torch.eye(6, device=q.device)
-        for _ in range(iters):
+        for i in range(iters + 1):
             p, R, axes, points = self.forward(q)
-            # the rotation error's direction: sin(angle) * axis, from the skew part (no log map needed)
+            # the rotation error: sin(angle) * axis from the skew part, cos(angle) from the trace
             E = target_R @ R.transpose(1, 2)
             spin = 0.5 * torch.stack([E[:, 2, 1] - E[:, 1, 2], E[:, 0, 2] - E[:, 2, 0], E[:, 1, 0] - E[:, 0, 1]], -1)
             err = torch.cat([target_p - p, spin], -1)
+            position_error = err[:, :3].norm(dim=-1)
+            rotation_error = torch.atan2(spin.norm(dim=-1), 0.5 * (E.diagonal(dim1=1, dim2=2).sum(-1) - 1))
+            if i == iters or ((position_error < tolerance[0]) & (rotation_error < tolerance[1])).all():
+                return q, p, R, position_error, rotation_error
             J = torch.cat([torch.linalg.cross(axes, p.unsqueeze(1) - points), axes], -1).transpose(1, 2)
             dq = J.transpose(1, 2) @ torch.linalg.solve(J @ J.transpose(1, 2) + damping**2 * eye, err.unsqueeze(-1))
-            q = q + dq.squeeze(-1)
-            q = torch.maximum(torch.minimum(q, self.upper), self.lower)
-        p, R, _, _ = self.forward(q)
-        return q, torch.linalg.norm(target_p - p, dim=-1), se3.rotation_vector(target_R @ R.transpose(1, 2)).norm(dim=-1)
+            q = torch.maximum(torch.minimum(q + dq.squeeze(-1), self.upper), self.lower)

@@ -29,6 +29,9 @@ from asymdex_ms.envs import se3
 ARM_JOINTS = [f"Actuator{i}" for i in range(1, 8)]
 # A base target further than this from what the solved joint targets reach counts as unreachable.
 REACH_TOLERANCE = (0.005, 0.02)  # m, rad
+# The IK stops once the solution is this close (m, rad): a tenth of the reach tolerance. From the previous step's
+# joint targets, one damped-least-squares step leaves at most 0.5 mm and 0.8 mrad under random actions.
+IK_TOLERANCE = (0.0005, 0.002)
 
 
 class KinovaGen3Hand(HandAgent):
@@ -37,7 +40,7 @@ class KinovaGen3Hand(HandAgent):
     hand: str  # asset name in `arm_hand.HANDS`
     root_joint_names = ARM_JOINTS
     base_link_name: str
-    ik_iterations = 5
+    ik_iterations = 5  # at most; see IK_TOLERANCE
 
     # PD gains (stiffness N m/rad, damping N m s/rad, force limit N m). The arm moves ~7 kg; joint 1 sees up to
     # ~1 kg m^2, the wrist joints ~0.05: stiff, about critically damped drives within Kinova's torque limits.
@@ -76,14 +79,17 @@ class KinovaGen3Hand(HandAgent):
 
     def track_base(self, root_target, base_p, base_q):
         p, q = se3.pose_mul(*se3.pose_inv(*self._root_frame()), base_p, base_q)
-        goal, position_error, rotation_error = self.chain.solve(
-            root_target, p, se3.quaternion_to_matrix(q), iters=self.ik_iterations
+        goal, reached_p, reached_R, position_error, rotation_error = self.chain.solve(
+            root_target, p, se3.quaternion_to_matrix(q), iters=self.ik_iterations, tolerance=IK_TOLERANCE
         )
         unreachable = (position_error > REACH_TOLERANCE[0]) | (rotation_error > REACH_TOLERANCE[1])
         arm_q = root_target + (goal - root_target).clamp(-self.max_step, self.max_step)
-        reached_p, reached_q = self.base_pose(goal)
-        keep = ~unreachable.unsqueeze(-1)
-        return arm_q, torch.where(keep, base_p, reached_p), torch.where(keep, base_q, reached_q), unreachable
+        if unreachable.any():
+            reached_q = se3.axis_angle_to_quaternion(se3.rotation_vector(reached_R))
+            reached_p, reached_q = se3.pose_mul(*self._root_frame(), reached_p, reached_q)
+            keep = ~unreachable.unsqueeze(-1)
+            base_p, base_q = torch.where(keep, base_p, reached_p), torch.where(keep, base_q, reached_q)
+        return arm_q, base_p, base_q, unreachable
 
 
 class KinovaGen3Allegro(KinovaGen3Hand):
