@@ -17,6 +17,10 @@ reward. Everything else lives here once:
   articulated object held by a hand is placed by its root link, with its joints at 0.
 - a hand rides a floating base (Shadow tasks) or an arm (Kinova tasks); its agent turns base pose
   targets into root joint targets and reports targets it cannot reach (``info["unreachable_base_targets"]``).
+- a base target never runs more than ``max_base_lead`` ahead of the real base: where a contact blocks a base,
+  its target stops there (counted in ``info["blocked_base_targets"]``) instead of winding up. The ``base_targets``
+  kwarg says what a base command moves: the previous target ("target", the default: ManiSkill's delta
+  controllers with ``use_target=True``) or the base's current pose ("pose": Eq. 1 as written).
 - domain randomization (``randomization.py``): kwargs ``observation_noise``, ``action_noise`` and
   ``randomize_friction``; each task sets its defaults in ``randomization_defaults``.
 - the acquisition phase (Sec. 4.4, ``asymdex_ms/grasp``): ``start="table"`` puts the objects on a table and
@@ -48,6 +52,12 @@ from asymdex_ms.envs.grasps import load_grasps
 from asymdex_ms.envs.relative_control import relative_pose, split_relative_command
 from asymdex_ms.grasp.phase import ACQUISITION_BUFFERS, GraspPhase
 
+# What a base command (world or Eq. 1) moves: the kwarg ``base_targets``.
+BASE_TARGETS = {
+    "target": "the previous base target (as ManiSkill's delta controllers with use_target=True)",
+    "pose": "the base's current pose (Eq. 1 as written)",
+}
+
 
 class BimanualEnv(GraspPhase, BaseEnv):
     """Base class; see the module docstring. Subclasses set ``SUPPORTED_ROBOTS`` and the hooks."""
@@ -59,6 +69,10 @@ class BimanualEnv(GraspPhase, BaseEnv):
     finger_action_scale = 0.1  # rad
     base_position_scale = 0.01  # m
     base_rotation_scale = 0.05  # rad
+    # How far (m, rad) a base target may lead the real base. Free motion leads by at most 3.0 cm and 0.24 rad
+    # (bang-bang actions, every space, BlockInCup-v1, Switch-v1 and two arm tasks); a contact-blocked target ran
+    # 0.26 m ahead before this bound.
+    max_base_lead = (0.05, 0.3)
     # What the observation holds besides poses (Shadow tasks: both, as in the paper).
     obs_joint_velocities = True
     obs_previous_action = True
@@ -89,6 +103,7 @@ class BimanualEnv(GraspPhase, BaseEnv):
         phase: str = "interact",
         grasp_roles=None,
         robot_uids=None,
+        base_targets: str = "target",
         **kwargs,
     ):
         _check_kwargs(type(self), kwargs)
@@ -108,6 +123,9 @@ class BimanualEnv(GraspPhase, BaseEnv):
         if not 0.0 <= float(alpha) <= 1.0:
             raise ValueError(f"alpha must be in [0, 1] (1: only the dominant hand moves, 0: only the facilitating hand), got {alpha}")
         self.alpha = float(alpha)
+        if base_targets not in BASE_TARGETS:
+            raise ValueError(f"base_targets {base_targets!r} is not known; valid: {list(BASE_TARGETS)}")
+        self.base_targets = base_targets
         super().__init__(*args, robot_uids=robot_uids or self.SUPPORTED_ROBOTS[0], **kwargs)
         self.single_action_space = gym.spaces.Box(-1.0, 1.0, (sum(self._action_sizes.values()),), np.float32)
         self._orig_single_action_space = self.agent.single_action_space
@@ -199,6 +217,7 @@ class BimanualEnv(GraspPhase, BaseEnv):
                 self._base_target[role][0][env_idx] = p
                 self._base_target[role][1][env_idx] = q
                 self._unreachable[role][env_idx] = False
+                self._blocked[role][env_idx] = False
             self._prev_action[env_idx] = 0.0
             if self.start == "table":
                 self._return_to_start_phase()
@@ -247,6 +266,7 @@ class BimanualEnv(GraspPhase, BaseEnv):
             self._base_joint_target = {r: torch.zeros(n, len(self._role(r).root_joint_names)) for r in ROLES}
             self._finger_target = {r: torch.zeros(n, len(self._role(r).action_joint_names)) for r in ROLES}
             self._unreachable = {r: torch.zeros(n, dtype=torch.bool) for r in ROLES}
+            self._blocked = {r: torch.zeros(n, dtype=torch.bool) for r in ROLES}
             self._prev_action = torch.zeros(n, sum(self._action_sizes.values()))
         self._finger_limits = {r: self._role(r).finger_target_limits() for r in ROLES}
         self._open_qpos = {r: self._role(r).open_hand_qpos() for r in ROLES}
@@ -295,6 +315,10 @@ class BimanualEnv(GraspPhase, BaseEnv):
                 self._finger_target[role] = torch.maximum(torch.minimum(target, high), low)
         if self.phase == "grasp":
             self._lift_bases()
+        commanded = [r for r in ROLES if "relative_base" in parts or f"{r}_base" in parts]
+        if self.base_targets == "pose":  # Eq. 1 as written: the command moves the base from where it is
+            for role in commanded:
+                self._base_target[role] = self._base_pose(role)
         if "relative_base" in parts:
             rel = parts["relative_base"]
             W = split_relative_command(
@@ -315,6 +339,7 @@ class BimanualEnv(GraspPhase, BaseEnv):
         agent_action = {}
         for uid, role in zip(self.agent.agents_dict, ROLES):
             agent = self._role(role)
+            self._base_target[role], self._blocked[role] = self._bounded_lead(role, *self._base_target[role])
             root, p, q, self._unreachable[role] = agent.track_base(self._base_joint_target[role], *self._base_target[role])
             self._base_joint_target[role], self._base_target[role] = root, (p, q)
             agent_action[uid] = agent.controller_action(root, self._finger_target[role])
@@ -322,6 +347,22 @@ class BimanualEnv(GraspPhase, BaseEnv):
         self._prev_action = action
         self._after_step()
         return action
+
+    def _bounded_lead(self, role: str, p: torch.Tensor, q: torch.Tensor):
+        """The base target (p, q) pulled back to within ``max_base_lead`` of the real base, and where it was
+        pulled: a base that a contact blocks keeps a target just ahead of it, not one that runs away."""
+        max_p, max_r = self.max_base_lead
+        base_p, base_q = self._base_pose(role)
+        lead = p - base_p
+        distance = lead.norm(dim=-1, keepdim=True)
+        turn = se3.rotation_error(q, base_q)  # world rotation vector from the base to the target
+        angle = turn.norm(dim=-1, keepdim=True)
+        blocked = ((distance > max_p) | (angle > max_r)).squeeze(-1)
+        if not blocked.any():
+            return (p, q), blocked
+        p = base_p + lead * (max_p / distance.clamp_min(max_p))
+        bounded_q = se3.quaternion_multiply(se3.axis_angle_to_quaternion(turn * (max_r / angle.clamp_min(max_r))), base_q)
+        return (p, torch.where(angle > max_r, bounded_q, q)), blocked
 
     def _after_step(self):
         """What follows every control step: the task's buffers, the grasp phase's steadiness count, and the
@@ -385,6 +426,8 @@ class BimanualEnv(GraspPhase, BaseEnv):
             info = super().get_info()
         # how many of the two hands got a base target they could not reach in the last control step
         info["unreachable_base_targets"] = sum(self._unreachable[role].int() for role in ROLES)
+        # and how many had their target pulled back to ``max_base_lead`` ahead of the base (blocked by a contact)
+        info["blocked_base_targets"] = sum(self._blocked[role].int() for role in ROLES)
         return info
 
     def object_bodies(self) -> list:
@@ -499,6 +542,7 @@ class BimanualEnv(GraspPhase, BaseEnv):
             **{f"{r}_base_joint_target": self._base_joint_target[r].clone() for r in ROLES},
             **{f"{r}_finger_target": self._finger_target[r].clone() for r in ROLES},
             **{f"{r}_unreachable": _rows(self._unreachable[r]) for r in ROLES},
+            **{f"{r}_blocked": _rows(self._blocked[r]) for r in ROLES},
             **{name: _rows(getattr(self, name)) for name in self._saved_buffers()},
         )
         if self._observation_noise:
@@ -529,6 +573,7 @@ class BimanualEnv(GraspPhase, BaseEnv):
             self._finger_target[r][idx] = task[f"{r}_finger_target"]
             self._base_joint_target[r][idx] = task[f"{r}_base_joint_target"]
             self._unreachable[r][idx] = task[f"{r}_unreachable"].reshape(-1)
+            self._blocked[r][idx] = task[f"{r}_blocked"].reshape(-1)
         for name in self._saved_buffers():
             buffer = getattr(self, name)
             buffer[idx] = task[name].reshape(-1, *buffer.shape[1:])
