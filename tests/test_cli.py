@@ -4,10 +4,10 @@ import re
 
 import pytest
 
-from asymdex_ms import bench, ppo, render
+from asymdex_ms import bench, ppo, render, solve
 from asymdex_ms.grasp import search, show, two_stage
 
-TOOLS = {"ppo": ppo, "render": render, "bench": bench, "grasp.search": search, "grasp.show": show}
+TOOLS = {"ppo": ppo, "render": render, "bench": bench, "solve": solve, "grasp.search": search, "grasp.show": show}
 
 
 def _error_line(capsys, tool, argv):
@@ -95,5 +95,7 @@ def test_help_names_the_command_and_describes_every_flag(capsys, monkeypatch, na
         assert "{sym,asym,rel,asymdex}" in out
     if module == "grasp.search":
         assert "{dominant,facilitating}" in out
+    if module == "solve":
+        assert "Tasks with a solution: BottleCap-v1" in out
     if sub == "train":
         assert "asymdex, 2-stage-sym or monolithic" in out

@@ -62,7 +62,8 @@ def _hold_still_then_push(env, push) -> dict:
 
 
 def test_bottle_cap_comes_off_only_when_pulled(env_factory):
-    """Pulled along the bottle axis, the cap stays below the detent's 1 N and comes off above it."""
+    """Pulled along the bottle axis, the cap stays below the detent's 1 N and comes off above it; pulled off by a
+    force and not by the dominant fingers, it is no success."""
     env = env_factory("BottleCap-v1")
     u = env.unwrapped
     for pull, comes_off in ((0.5, False), (3.0, True)):
@@ -72,7 +73,8 @@ def test_bottle_cap_comes_off_only_when_pulled(env_factory):
             u.cap._objs[0].add_force_torque((force * axis).numpy(), [0.0, 0.0, 0.0])
 
         info = _hold_still_then_push(env, pull_cap)
-        assert bool(info["success"]) == comes_off, (pull, info["cap_off_seat"])
+        assert bool(info["cap_off_seat"] >= u.success_distance) == comes_off, (pull, info["cap_off_seat"])
+        assert not info["success"] and not info["cap_held"]
 
 
 def test_switch_button_turns_only_when_pressed(env_factory):

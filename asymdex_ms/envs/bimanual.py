@@ -169,6 +169,11 @@ class BimanualEnv(GraspPhase, BaseEnv):
     def _role(self, role: str):
         return self.dominant if role == "dominant" else self.facilitating
 
+    def finger_targets(self, role: str) -> torch.Tensor:
+        """A hand's finger joint targets (N, k), in its agent's ``action_joint_names`` order (a copy): what a
+        finger action of the interaction phase changes, by ``finger_action_scale`` rad per unit."""
+        return self._finger_target[role].clone()
+
     @property
     def grasp_name(self) -> str:
         """The name of this task's stored grasps (``tasks/grasps/<grasp_name>.json``)."""

@@ -35,7 +35,15 @@ class BottleCapEnv(BimanualEnv):
       pre-grasp pose above it (``asymdex_ms/grasp/annotations/bottle_cap.json``); the dominant hand as above
 
     **Success Conditions:**
-    - the cap is 0.05 m or more away from its seat on the bottle.
+    - the cap is 0.05 m or more away from its seat on the bottle, and held: two or more of the dominant
+      hand's fingers (the thumb counts as one) touch it, each with more than 0.1 N.
+
+    Why "held": with the distance alone, a swipe or flick counted. Scripted controllers took the cap off
+    with one fingertip dragging it along the axis in 10/10 episodes, once by an accidental flick at step 11,
+    and a palm-down hand rolling about its forearm flicked it off in 12 steps; none of these grips the cap.
+    The reference solution (``asymdex_ms/solutions/bottle_cap.py``: a scissor grip between the index and middle
+    fingers, then a pull) succeeds on 58 of 60 seeds (0-59) under this condition, in 79 steps on average
+    (`python -m asymdex_ms.solve --env-id BottleCap-v1 --episodes 60`).
 
     **Failure:** the bottle falls to the ground (episodes also end at the time limit: 125 control
     steps, Bi-DexHands' length for this task, ~2.1 s at 60 Hz).
@@ -57,6 +65,8 @@ class BottleCapEnv(BimanualEnv):
     cap_hold_force = 1.0
     object_density = 250.0
     success_distance = 0.05
+    held_force = 0.1  # N, per finger touching the cap
+    fingers = ("ff", "mf", "rf", "lf", "th")
     # R_hand_distance = (1 - (|index tip - cap| + |thumb tip - cap|))^3, R_progress = |cap - bottle top|;
     # a2 is larger than in the cup tasks as the progress term only spans 0 to 0.05 m before success
     reward_weights = (1.0, 10.0, 0.005, 10.0)
@@ -119,9 +129,23 @@ class BottleCapEnv(BimanualEnv):
         """World position of the cap's seat."""
         return world_point(self.bottle, [0.0, 0.0, self.cap_seat])
 
+    def cap_held(self) -> torch.Tensor:
+        """Whether two or more of the dominant hand's fingers touch the cap, each with more than ``held_force``."""
+        links = self.dominant.robot.links_map
+        touching = torch.zeros(self.num_envs, dtype=torch.long, device=self.device)
+        for finger in self.fingers:
+            force = sum(
+                self.scene.get_pairwise_contact_forces(links[f"{finger}{part}"], self.cap).norm(dim=-1)
+                for part in ("proximal", "middle", "distal")
+            )  # fmt: skip
+            touching += (force > self.held_force).long()
+        return touching >= 2
+
     def evaluate(self):
         off_seat = torch.linalg.norm(self.cap.pose.p - self.bottle_top(), dim=-1)
-        return dict(success=off_seat >= self.success_distance, fail=self.held_object_fell(), cap_off_seat=off_seat)
+        off = off_seat >= self.success_distance
+        held = self.cap_held() if off.any() else torch.zeros_like(off)  # the contact queries only when it counts
+        return dict(success=off & held, fail=self.held_object_fell(), cap_off_seat=off_seat, cap_held=held)
 
     def hand_distance_reward(self, info):
         return self.pinch_reward(self.cap.pose.p)

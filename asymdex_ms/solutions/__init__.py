@@ -1,0 +1,10 @@
+"""Reference solutions: scripted, privileged controllers that show a task is solvable for the right reason.
+
+A solution reads any simulated state it needs from ``env.unwrapped`` but acts only through the env's public flat
+action, in the ``asymdex`` space at the default alpha and randomization. Each is a class with ``reset(env)``
+(after every ``env.reset``) and ``act(env) -> action`` (batched over the env's ``num_envs``), listed in
+``SOLUTIONS`` by env id. ``python -m asymdex_ms.solve`` runs them and records demonstrations.
+"""
+from asymdex_ms.solutions.bottle_cap import BottleCapSolution
+
+SOLUTIONS = {"BottleCap-v1": BottleCapSolution}

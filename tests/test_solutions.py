@@ -1,0 +1,77 @@
+"""Reference solutions: each solves its task on a few seeds for the right reason, and ``asymdex_ms.solve`` records
+demonstrations that ManiSkill's own replay tool replays with their success."""
+import json
+
+import h5py
+import pytest
+import torch
+
+from mani_skill.trajectory import replay_trajectory
+
+from conftest import make
+
+from asymdex_ms import solve
+from asymdex_ms.solutions import SOLUTIONS
+
+
+@pytest.mark.parametrize("env_id", sorted(SOLUTIONS))
+def test_the_reference_solution_succeeds(env_id, capsys):
+    result = solve.main(solve.Args(env_id=env_id, episodes=2, seed=0))
+    assert result["successes"] == 2
+    assert capsys.readouterr().out.splitlines()[-1] == "success rate 1.00 (2/2)"
+
+
+def test_a_cap_off_its_seat_but_not_held_is_no_success():
+    """A cap moved 6 cm off the bottle with no finger on it (as a swipe or a flick leaves it) does not count."""
+    env = make("BottleCap-v1")
+    env.reset(seed=0)
+    u = env.unwrapped
+    bottle = u.bottle.articulation
+    bottle.set_qpos(torch.tensor([[0.06]]))
+    info = u.evaluate()
+    env.close()
+    assert info["cap_off_seat"][0] >= u.success_distance and not info["cap_held"][0] and not info["success"][0]
+
+
+def test_the_solution_ends_with_the_cap_gripped_by_two_fingers():
+    env = make("BottleCap-v1")
+    solution = SOLUTIONS["BottleCap-v1"](env)
+    env.reset(seed=0)
+    solution.reset(env)
+    for _ in range(125):
+        _, _, terminated, truncated, info = env.step(solution.act(env))
+        if (terminated | truncated).any():
+            break
+    u = env.unwrapped
+    links = u.dominant.robot.links_map
+    index, middle = (sum(u.scene.get_pairwise_contact_forces(links[f"{f}{part}"], u.cap).norm(dim=-1)
+                         for part in ("proximal", "middle", "distal")) for f in ("ff", "mf"))  # fmt: skip
+    env.close()
+    assert info["success"][0] and info["cap_held"][0]
+    assert index[0] > u.held_force and middle[0] > u.held_force  # the scissor grip: index and middle on the cap
+
+
+def test_solve_records_successful_demonstrations_that_replay(tmp_path):
+    solve.main(solve.Args(env_id="BottleCap-v1", episodes=2, seed=0, record_dir=tmp_path))
+    trajectory = tmp_path / "BottleCap-v1.h5"
+    meta = json.loads(trajectory.with_suffix(".json").read_text())
+    assert [e["episode_seed"] for e in meta["episodes"]] == [0, 1]
+    with h5py.File(trajectory, "r") as f:
+        assert sorted(f.keys()) == ["traj_0", "traj_1"] and f["traj_0"]["success"][-1]
+    for by_states in (True, False):
+        replay_trajectory.main(replay_trajectory.Args(traj_path=str(trajectory), save_traj=True, use_env_states=by_states))
+        replayed = tmp_path / "BottleCap-v1.state.pd_joint_pos.physx_cpu.h5"
+        with h5py.File(replayed, "r") as f:  # allow_failure is off: only episodes that succeed again are saved
+            assert sorted(f.keys()) == ["traj_0", "traj_1"] and all(f[k]["success"][-1] for k in f)
+
+
+@pytest.mark.parametrize("argv, message", [
+    (["--env-id", "Switch-v1"], "no reference solution for 'Switch-v1'; solved tasks: ['BottleCap-v1']"),
+    (["--episodes", "0"], "--episodes must be at least 1, got 0"),
+    (["--render-video"], "--render-video writes into --record-dir: give one"),
+])  # fmt: skip
+def test_solve_user_errors_are_one_line(capsys, argv, message):
+    with pytest.raises(SystemExit) as stopped:
+        solve.cli_main(argv)
+    err = capsys.readouterr().err.strip().splitlines()
+    assert stopped.value.code == 2 and err == [f"python -m asymdex_ms.solve: error: {message}"]
