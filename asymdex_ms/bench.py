@@ -4,8 +4,8 @@ For each space, one CPU env is stepped with uniform random actions and timed. Re
 control steps/s, the share of step time spent inside PhysX (the scene's physics step / total
 env.step time; 1.0 is the physical limit, everything else is Python: controller,
 observations, reward, evaluation, ManiSkill's own step), and the share spent tracking the hand base
-targets (both hands' ``track_base``: the arms' IK, the Shadow hands' wrist solve). Steps after which an episode ended are followed by a reset,
-which is not timed. ``--busy N`` times each space again with N busy-loop processes running beside it,
+targets (both hands' ``track_base``: the arms' IK, the Shadow hands' wrist solve). Steps after which
+an episode ended are followed by a reset, which is not timed. ``--busy N`` times each space again with N busy-loop processes running beside it,
 and reports that speed and its ratio to the idle one.
 """
 import contextlib
@@ -76,6 +76,8 @@ def _time_steps(env, timers: dict, steps: int, generator: torch.Generator) -> tu
 
 
 def _timed(function, timers: dict, name: str):
+    """``function``, adding the seconds spent in each call to ``timers[name]``."""
+
     def timed(*args, **kwargs):
         t = time.perf_counter()
         result = function(*args, **kwargs)
@@ -96,8 +98,8 @@ def bench_space(env_id: str, space: str, steps: int, seed: int, busy: int = 0) -
     generator = torch.Generator().manual_seed(seed)
     env.step(torch.zeros(env.action_space.shape))  # warm-up
     steps_per_s, shares = _time_steps(env, timers, steps, generator)
-    row = dict(env_id=env_id, space=space, steps_per_s=steps_per_s, physx_share=shares["physics"])
-    row.update(base_tracking_share=shares["base_tracking"])
+    row = dict(env_id=env_id, space=space, steps_per_s=steps_per_s, physx_share=shares["physics"],
+               base_tracking_share=shares["base_tracking"])  # fmt: skip
     if busy:
         with busy_processes(busy):
             time.sleep(0.5)  # let them start

@@ -549,7 +549,7 @@ def _train(args: Args, envs: Envs, run_dir: Path, resume_state, batch_size: int,
                         # V of the next step's state, and the bootstrap: the episode's final state where one ended
                         value = agent.value(obs)
                         b_next_values[t] = torch.where(done, agent.value(final_obs), value) if done.any() else value
-                    b_rewards[t], b_terminated[t], b_ended[t] = reward, terminated.to(device).float(), done.to(device).float()
+                    b_rewards[t], b_terminated[t], b_ended[t] = reward, terminated.to(device).float(), done.float()
                     ep_return += reward
                     ep_length += 1
                     ep_success |= success.to(device)

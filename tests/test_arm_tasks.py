@@ -57,19 +57,19 @@ def test_ik_tracks_feasible_targets(arm_env):
 
 
 def test_unreachable_targets_degrade_gracefully(env_factory):
-    """The base driven outwards at full speed for 1.5 m: no NaN, joints inside their limits, the target is
-    projected onto what the arm reaches (it does not wind up: it stays within the arm's ~1.2 m reach of its
-    root), and info counts it."""
+    """A base target 3 m away: no NaN, joints inside their limits, the target is projected onto what the
+    arm reaches (it does not wind up: it stays within the arm's ~1.2 m reach of its root), and info counts it.
+    The env's lead bound (``max_base_lead``) is lifted here, as it would pull the target back before the IK."""
     env = env_factory("BlockInCupArm-v1", space="sym", **NO_RANDOMIZATION)
     env.reset(seed=0)
     u = env.unwrapped
-    parts = {name: torch.zeros(1, size) for name, size in u._action_sizes.items()}
-    parts["dominant_base"][0, 0] = 1.0
-    action = torch.cat(list(parts.values()), dim=-1)
+    u.max_base_lead = (float("inf"), float("inf"))  # an instance attribute: this env only
+    u._base_target["dominant"][0][:] += torch.tensor([3.0, 0.0, 0.0])
     counted = 0
-    for _ in range(150):
-        obs, _, _, _, info = env.step(action)
+    for _ in range(30):
+        obs, _, _, _, info = env.step(torch.zeros(env.action_space.shape))
         counted += int(info["unreachable_base_targets"][0])
+    del u.max_base_lead
     assert torch.isfinite(obs).all() and counted >= 1
     agent = u.dominant
     q = agent.robot.get_qpos()[0, agent.root_qpos_index]

@@ -30,9 +30,12 @@ def _push_down(env) -> tuple:
 
 @pytest.mark.parametrize("base_targets", ["target", "pose"])
 def test_a_blocked_base_target_does_not_wind_up(base_targets):
+    """Pushed into the cup for 1 m of commands, the dominant base stops and its target stays at most the bound
+    (plus one step) ahead; without the bound it ran 0.66 m ahead."""
     env = make("BlockInCup-v1", space="sym", base_targets=base_targets, **NO_RANDOMIZATION)
     u = env.unwrapped
-    start_z = (env.reset(seed=0), u._base_pose("dominant")[0][0, 2].item())[1]
+    env.reset(seed=0)
+    start_z = u._base_pose("dominant")[0][0, 2].item()
     lead, rotation, blocked = _push_down(env)
     travelled = start_z - u._base_pose("dominant")[0][0, 2].item()
     env.close()

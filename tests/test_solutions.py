@@ -1,10 +1,12 @@
 """Reference solutions: each solves its task on a few seeds for the right reason, and ``asymdex_ms.solve`` records
-demonstrations that ManiSkill's own replay tool replays with their success."""
+demonstrations that ManiSkill's own replay tool replays with their success.
+
+Episodes run as ``solve`` runs them: seeds 0, 1, ... one after the other in one env. The order matters a little, as
+PhysX keeps contact caches across resets (BottleCap-v1's seed 1 fails as the first episode of a fresh env)."""
 import json
 
 import h5py
 import pytest
-import torch
 
 from mani_skill.trajectory import replay_trajectory
 
@@ -21,19 +23,8 @@ def test_the_reference_solution_succeeds(env_id, capsys):
     assert capsys.readouterr().out.splitlines()[-1] == "success rate 1.00 (2/2)"
 
 
-def test_a_cap_off_its_seat_but_not_held_is_no_success():
-    """A cap moved 6 cm off the bottle with no finger on it (as a swipe or a flick leaves it) does not count."""
-    env = make("BottleCap-v1")
-    env.reset(seed=0)
-    u = env.unwrapped
-    bottle = u.bottle.articulation
-    bottle.set_qpos(torch.tensor([[0.06]]))
-    info = u.evaluate()
-    env.close()
-    assert info["cap_off_seat"][0] >= u.success_distance and not info["cap_held"][0] and not info["success"][0]
-
-
 def test_the_solution_ends_with_the_cap_gripped_by_two_fingers():
+    """The success is a grip (a cap pulled off by a force alone is no success: tests/test_tasks.py)."""
     env = make("BottleCap-v1")
     solution = SOLUTIONS["BottleCap-v1"](env)
     env.reset(seed=0)

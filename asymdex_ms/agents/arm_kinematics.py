@@ -93,8 +93,9 @@ class ArmChain:
         """Joint values near ``q`` that bring the tip towards (target_p, target_R) (root frame), by at most
         ``iters`` steps of damped least squares, clamped to the joint limits.
 
-        It stops early once every env's tip is within ``tolerance`` (m, rad) of its target: a target moves little
-        in one control step, so from the previous step's joint targets one or two steps usually suffice.
+        An env stops once its tip is within ``tolerance`` (m, rad) of its target, so its result does not depend on
+        the other envs of the batch; the loop ends when every env has stopped. A target moves little in one
+        control step, so from the previous step's joint targets one step usually suffices.
         Returns the joint values, the tip pose (p, R) they reach, and its position (m) and rotation (rad) errors.
         """
         eye = torch.eye(6, device=q.device)
@@ -106,8 +107,10 @@ class ArmChain:
             err = torch.cat([target_p - p, spin], -1)
             position_error = err[:, :3].norm(dim=-1)
             rotation_error = torch.atan2(spin.norm(dim=-1), 0.5 * (E.diagonal(dim1=1, dim2=2).sum(-1) - 1))
-            if i == iters or ((position_error < tolerance[0]) & (rotation_error < tolerance[1])).all():
+            moving = (position_error >= tolerance[0]) | (rotation_error >= tolerance[1])
+            if i == iters or not moving.any():
                 return q, p, R, position_error, rotation_error
             J = torch.cat([torch.linalg.cross(axes, p.unsqueeze(1) - points), axes], -1).transpose(1, 2)
             dq = J.transpose(1, 2) @ torch.linalg.solve(J @ J.transpose(1, 2) + damping**2 * eye, err.unsqueeze(-1))
-            q = torch.maximum(torch.minimum(q + dq.squeeze(-1), self.upper), self.lower)
+            stepped = torch.maximum(torch.minimum(q + dq.squeeze(-1), self.upper), self.lower)
+            q = torch.where(moving.unsqueeze(-1), stepped, q)

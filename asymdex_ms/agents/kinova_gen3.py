@@ -30,7 +30,7 @@ ARM_JOINTS = [f"Actuator{i}" for i in range(1, 8)]
 # A base target further than this from what the solved joint targets reach counts as unreachable.
 REACH_TOLERANCE = (0.005, 0.02)  # m, rad
 # The IK stops once the solution is this close (m, rad): a tenth of the reach tolerance. From the previous step's
-# joint targets, one damped-least-squares step leaves at most 0.5 mm and 0.8 mrad under random actions.
+# joint targets, one damped-least-squares step gets there in 599 of 600 solves under random actions.
 IK_TOLERANCE = (0.0005, 0.002)
 
 

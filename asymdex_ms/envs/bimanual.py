@@ -52,11 +52,9 @@ from asymdex_ms.envs.grasps import load_grasps
 from asymdex_ms.envs.relative_control import relative_pose, split_relative_command
 from asymdex_ms.grasp.phase import ACQUISITION_BUFFERS, GraspPhase
 
-# What a base command (world or Eq. 1) moves: the kwarg ``base_targets``.
-BASE_TARGETS = {
-    "target": "the previous base target (as ManiSkill's delta controllers with use_target=True)",
-    "pose": "the base's current pose (Eq. 1 as written)",
-}
+# What a base command (world or Eq. 1) moves, the kwarg ``base_targets``: the previous base target ("target", as
+# ManiSkill's delta controllers with use_target=True) or the base's current pose ("pose", Eq. 1 as written).
+BASE_TARGETS = ("target", "pose")
 
 
 class BimanualEnv(GraspPhase, BaseEnv):
@@ -365,7 +363,7 @@ class BimanualEnv(GraspPhase, BaseEnv):
         blocked = ((distance > max_p) | (angle > max_r)).squeeze(-1)
         if not blocked.any():
             return (p, q), blocked
-        p = base_p + lead * (max_p / distance.clamp_min(max_p))
+        p = torch.where(distance > max_p, base_p + lead * (max_p / distance.clamp_min(max_p)), p)
         bounded_q = se3.quaternion_multiply(se3.axis_angle_to_quaternion(turn * (max_r / angle.clamp_min(max_r))), base_q)
         return (p, torch.where(angle > max_r, bounded_q, q)), blocked
 

@@ -33,7 +33,8 @@ class BottleCapSolution:
 
     def reset(self, env):
         """Plan the grip orientation in P_f: the palm facing the cap's end face (the base's y along the bottle
-        axis), the fingers pointing as close to the world's up as that allows."""
+        axis), the fingers pointing as close to the world's up as that allows (the bottle lies in the hand, so
+        its axis is never vertical). Call it after each reset of all envs: the plan restarts for every env."""
         u = env.unwrapped
         n, P_f = u.num_envs, u.facilitating_object.pose
         axis = torch.tensor([0.0, 0.0, 1.0], device=u.device).expand(n, 3)

@@ -43,7 +43,10 @@ class BottleCapEnv(BimanualEnv):
     and a palm-down hand rolling about its forearm flicked it off in 12 steps; none of these grips the cap.
     The reference solution (``asymdex_ms/solutions/bottle_cap.py``: a scissor grip between the index and middle
     fingers, then a pull) succeeds on 58 of 60 seeds (0-59) under this condition, in 79 steps on average
-    (`python -m asymdex_ms.solve --env-id BottleCap-v1 --episodes 60`).
+    (`python -m asymdex_ms.solve --env-id BottleCap-v1 --episodes 60`). "Held" reads PhysX's contacts of the
+    last physics step, which a saved state does not hold: right after ``set_state_dict``, before a step,
+    ``evaluate`` reports a gripped cap as not held. ``info["cap_held"]`` is evaluated only once the cap is off
+    its seat (False before).
 
     **Failure:** the bottle falls to the ground (episodes also end at the time limit: 125 control
     steps, Bi-DexHands' length for this task, ~2.1 s at 60 Hz).
