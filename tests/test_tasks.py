@@ -92,3 +92,15 @@ def test_switch_button_turns_only_when_pressed(env_factory):
 
         info = _hold_still_then_push(env, press)
         assert bool(info["success"]) == turns, (push, info["button_angle"])
+
+
+def test_block_in_cup_cup_stands_upright_in_the_hand(env_factory):
+    """The facilitating hand starts turned so that its grasp holds the cup upright (it was 18.6 deg off)."""
+    env = env_factory("BlockInCup-v1")
+    u = env.unwrapped
+    for seed in (0, 1):
+        env.reset(seed=seed)
+        for _ in range(60):
+            env.step(torch.zeros(env.action_space.shape))
+        axis = se3.quaternion_apply(u.facilitating_object.pose.q, torch.tensor([[0.0, 0.0, 1.0]]))[0]
+        assert torch.rad2deg(torch.acos(axis[2].clamp(-1, 1))) < 5.0

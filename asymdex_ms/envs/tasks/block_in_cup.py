@@ -15,6 +15,11 @@ from asymdex_ms.grasp.acquisition import OnTable
 DOMINANT_NOMINAL_Q = hand_orientation(fingers=[0, 0, -1], palm=[0, 1, 0])
 # Facilitating (left) hand: forearm horizontal, fingers toward -y, palm up; the cup stands on the palm.
 FACILITATING_NOMINAL_Q = hand_orientation(fingers=[0, -1, 0], palm=[0, 0, 1])
+# In this hand pose the stored cup grasp holds the cup 18.6 deg off vertical (its axis settles at
+# [-0.10, 0.30, 0.95]), so the hand starts turned back by that tilt about the cup's centre: the cup then stands
+# upright (0.0 deg after 60 steps, seeds 0-2) where it stood before, at [0.541, 0.300, 0.868].
+FACILITATING_UPRIGHT_Q = (-0.03606, -0.03606, 0.80649, -0.58905)
+FACILITATING_UPRIGHT_P = (0.5479, 0.6065, 0.8937)
 # On the table (start="table"): the block rests turned so that the block grasp's hand is palm down, fingers
 # towards +y (the cube looks the same either way); the cup is upright, turned so that its side grasp's
 # hand reaches it with the fingers towards -y (the cup looks the same either way).
@@ -32,7 +37,8 @@ class BlockInCupEnv(BimanualEnv):
     **Randomizations:**
     - dominant hand base position x ~ U(0.3, 0.7), y ~ U(-0.2, 0.0), z ~ U(0.7, 1.1)
     - dominant hand base rotated about its forearm axis by U(-1.57, 1.57) rad
-    - facilitating hand base fixed at [0.55, 0.6, 0.8]
+    - facilitating hand base fixed at [0.548, 0.607, 0.894], turned so that the cup stands upright in it (it
+      started at [0.55, 0.6, 0.8] in the nominal pose, where the stored grasp leaves the cup tilted 18.6 deg)
     - block and cup start in their hands' grasps (held by contact and friction only)
     - ``start="table"``: block centre x ~ U(0.45, 0.55), y ~ U(0.0, 0.1) and cup centre x ~ U(0.5, 0.6),
       y ~ U(0.4, 0.5) on a table whose top is at 0.3 m, each turned about the vertical by U(-0.3, 0.3) rad;
@@ -54,7 +60,7 @@ class BlockInCupEnv(BimanualEnv):
     success_distance = 0.035
     hand_starts = dict(
         dominant=HandStart(low=(0.3, -0.2, 0.7), high=(0.7, 0.0, 1.1), q=DOMINANT_NOMINAL_Q, roll=1.57),
-        facilitating=HandStart(low=(0.55, 0.6, 0.8), high=(0.55, 0.6, 0.8), q=FACILITATING_NOMINAL_Q),
+        facilitating=HandStart(low=FACILITATING_UPRIGHT_P, high=FACILITATING_UPRIGHT_P, q=torch.tensor(FACILITATING_UPRIGHT_Q)),
     )
     table_starts = dict(
         dominant=OnTable(low=(0.45, 0.0), high=(0.55, 0.1), height=block_half_size, q=BLOCK_ON_TABLE_Q, yaw=0.3),
