@@ -5,8 +5,8 @@ control steps/s, the share of step time spent inside PhysX (the scene's physics 
 env.step time; 1.0 is the physical limit, everything else is Python: controller,
 observations, reward, evaluation, ManiSkill's own step), and the share spent tracking the hand base
 targets (both hands' ``track_base``: the arms' IK, the Shadow hands' wrist solve). Steps after which
-an episode ended are followed by a reset, which is not timed. ``--busy N`` times each space again with N busy-loop processes running beside it,
-and reports that speed and its ratio to the idle one.
+an episode ended are followed by a reset, which is not timed. ``--busy N`` times each space again with N
+busy-loop processes running beside it, and reports that speed and its ratio to the idle one.
 """
 import contextlib
 import json

@@ -3,7 +3,8 @@
 Episode i is reset with seed ``--seed + i`` (asymdex space, default alpha and randomization, one CPU env) and
 driven by the scripted, privileged controller in ``asymdex_ms/solutions``. The last line is the success rate.
 With ``--record-dir`` the successful episodes are written as ManiSkill trajectories (``RecordEpisode``: .h5 and
-.json, env states and actions), which ``python -m mani_skill.trajectory.replay_trajectory`` replays and converts;
+.json, env states and actions), which ManiSkill's replay tool replays and converts once our envs are registered
+(``python -m asymdex_ms.run mani_skill.trajectory.replay_trajectory --traj-path DIR/<env id>.h5 ...``);
 ``--render-video`` also writes an mp4 per saved episode.
 """
 from dataclasses import dataclass
