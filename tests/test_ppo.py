@@ -196,12 +196,14 @@ def test_a_stopped_run_saves_and_exits_as_a_shell_reports_it(tmp_path, stop, exi
 
 
 def test_a_killed_run_resumes_without_logging_an_update_twice(tmp_path):
-    proc, _ = _start_trainer(tmp_path, "killed", "--checkpoint-freq", "3")
-    _wait_for_rows(tmp_path / "killed", 5, proc)
-    proc.kill()  # kill -9: no save, updates 4 and 5 are lost
+    # checkpoints every 5 updates, the kill after 6 rows: the trainer may run a few updates on before the kill
+    # lands (the toy env is fast) and still not reach the next checkpoint at 10
+    proc, _ = _start_trainer(tmp_path, "killed", "--checkpoint-freq", "5")
+    _wait_for_rows(tmp_path / "killed", 6, proc)
+    proc.kill()  # kill -9: no save, the updates after the checkpoint are lost
     proc.wait(timeout=60)
     saved = ppo.load_checkpoint(tmp_path / "killed" / "checkpoints" / "latest.pt")["update"]
-    assert saved % 3 == 0
+    assert saved % 5 == 0
     logged = [int(r["update"]) for r in csv.DictReader(open(tmp_path / "killed" / "progress.csv"))]
     assert max(logged) > saved  # the log ran ahead of the checkpoint
     ppo.train(ppo.Args(resume=str(tmp_path / "killed"), total_timesteps=(saved + 2) * 128))
