@@ -567,7 +567,6 @@ def _train(args: Args, envs: Envs, run_dir: Path, resume_state, batch_size: int,
                 advantages, returns = compute_gae(
                     b_rewards, b_values, b_terminated, b_ended, b_next_values, args.gamma, args.gae_lambda
                 )
-                agent.obs_rms.update(b_obs.view(-1, envs.obs_dim))
                 flat = dict(
                     obs=b_obs.view(-1, envs.obs_dim), actions=b_actions.view(-1, envs.act_dim),
                     logprobs=b_logprobs.view(-1), advantages=advantages.view(-1), returns=returns.view(-1),
@@ -602,6 +601,9 @@ def _train(args: Args, envs: Envs, run_dir: Path, resume_state, batch_size: int,
                         for group in optimizer.param_groups:
                             group["lr"] = lr
                         kls.append(kl)
+                # the normalizer takes in this batch only after the update, so that the update starts from the
+                # policy that acted: the probability ratio is 1 before the first gradient step
+                agent.obs_rms.update(flat["obs"])
                 update += 1
                 # ---- logging
                 row = dict(

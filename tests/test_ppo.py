@@ -67,6 +67,14 @@ def test_normalizer_statistics():
     assert torch.allclose(z.mean(0), torch.zeros(3), atol=1e-2) and torch.allclose(z.std(0), torch.ones(3), atol=1e-2)
 
 
+def test_the_update_starts_from_the_policy_that_acted(tmp_path):
+    """With a learning rate too small to move the weights, the probability ratio stays 1: the update's
+    log-probabilities are the rollout's (the normalizer must not change between the two)."""
+    run = ppo.train(_toy_args(tmp_path, learning_rate=1e-12, desired_kl=0.0, total_timesteps=128 * 3))
+    kls = [float(r["kl"]) for r in csv.DictReader(open(Path(run) / "progress.csv"))]
+    assert len(kls) == 3 and max(abs(k) for k in kls) < 1e-9, kls  # 2e-6 when the normalizer was updated first
+
+
 def _toy_args(tmp_path, **kw):
     defaults = dict(
         env_id=TOY, runs_dir=str(tmp_path), num_envs=2, num_steps=64, minibatch_size=64, update_epochs=4,
