@@ -13,6 +13,7 @@ from mani_skill.trajectory import replay_trajectory
 from conftest import make
 
 from asymdex_ms import solve
+from asymdex_ms.envs import se3
 from asymdex_ms.solutions import SOLUTIONS
 
 
@@ -42,6 +43,25 @@ def test_the_solution_ends_with_the_cap_gripped_by_two_fingers():
     assert index[0] > u.held_force and middle[0] > u.held_force  # the scissor grip: index and middle on the cap
 
 
+def test_the_block_is_dropped_into_the_cup():
+    """The success is a drop: the block rests inside the cup's walls and the dominant hand no longer touches it."""
+    env = make("BlockInCup-v1")
+    solution = SOLUTIONS["BlockInCup-v1"](env)
+    env.reset(seed=0)
+    solution.reset(env)
+    for _ in range(150):
+        _, _, terminated, truncated, info = env.step(solution.act(env))
+        if (terminated | truncated).any():
+            break
+    u = env.unwrapped
+    block = se3.quaternion_apply(se3.quaternion_invert(u.cup.pose.q), u.block.pose.p - u.cup.pose.p)[0]
+    touch = sum(u.scene.get_pairwise_contact_forces(link, u.block).norm(dim=-1) for link in u.dominant.robot.links)
+    env.close()
+    assert info["success"][0]
+    assert block[:2].norm() < u.cup_dims["inner_radius"] and block[2] < u.cup_dims["height"] / 2  # below the rim
+    assert touch[0] == 0.0
+
+
 def test_solve_records_successful_demonstrations_that_replay(tmp_path):
     solve.main(solve.Args(env_id="BottleCap-v1", episodes=2, seed=0, record_dir=tmp_path))
     trajectory = tmp_path / "BottleCap-v1.h5"
@@ -57,7 +77,7 @@ def test_solve_records_successful_demonstrations_that_replay(tmp_path):
 
 
 @pytest.mark.parametrize("argv, message", [
-    (["--env-id", "Switch-v1"], "no reference solution for 'Switch-v1'; solved tasks: ['BottleCap-v1']"),
+    (["--env-id", "Switch-v1"], "no reference solution for 'Switch-v1'; solved tasks: ['BlockInCup-v1', 'BottleCap-v1']"),
     (["--episodes", "0"], "--episodes must be at least 1, got 0"),
     (["--render-video"], "--render-video writes into --record-dir: give one"),
 ])  # fmt: skip

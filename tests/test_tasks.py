@@ -104,3 +104,26 @@ def test_block_in_cup_cup_stands_upright_in_the_hand(env_factory):
             env.step(torch.zeros(env.action_space.shape))
         axis = se3.quaternion_apply(u.facilitating_object.pose.q, torch.tensor([[0.0, 0.0, 1.0]]))[0]
         assert torch.rad2deg(torch.acos(axis[2].clamp(-1, 1))) < 5.0
+
+
+def test_block_in_cup_block_grasp_carries_the_block_at_full_speed(env_factory):
+    """Shaken at alpha 1 (the dominant base at full speed, 10 steps each way along and about each axis), the block
+    stays in the hand: the squeezing grasp. The grasp it replaced lost the block on seeds 0 and 1."""
+    env = env_factory("BlockInCup-v1", space="asymdex", alpha=1.0)
+    u = env.unwrapped
+    fingers = env.action_space.shape[-1] - 6
+    for seed in (0, 1):
+        env.reset(seed=seed)
+        for _ in range(10):  # settled
+            env.step(torch.zeros(env.action_space.shape))
+        in_hand = lambda: se3.quaternion_apply(  # noqa: E731
+            se3.quaternion_invert(u.dominant.base_link.pose.q), u.block.pose.p - u.dominant.base_link.pose.p
+        )
+        start = in_hand()
+        for axis in range(6):
+            for sign in (1.0, -1.0, 1.0, -1.0):
+                action = torch.zeros(env.action_space.shape)
+                action[:, fingers + axis] = sign
+                for _ in range(10):
+                    env.step(action)
+        assert (in_hand() - start).norm() < 0.005

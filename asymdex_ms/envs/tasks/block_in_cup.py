@@ -15,9 +15,9 @@ from asymdex_ms.grasp.acquisition import OnTable
 DOMINANT_NOMINAL_Q = hand_orientation(fingers=[0, 0, -1], palm=[0, 1, 0])
 # Facilitating (left) hand: forearm horizontal, fingers toward -y, palm up; the cup stands on the palm.
 FACILITATING_NOMINAL_Q = hand_orientation(fingers=[0, -1, 0], palm=[0, 0, 1])
-# In this hand pose the stored cup grasp holds the cup 18.6 deg off vertical (its axis settles at
-# [-0.10, 0.30, 0.95]), so the hand starts turned back by that tilt about the cup's centre: the cup then stands
-# upright (0.0 deg after 60 steps, seeds 0-2) where it stood before, at [0.541, 0.300, 0.868].
+# In this hand pose the cup grasp held the cup 18.6 deg off vertical (its axis settled at [-0.10, 0.30, 0.95]),
+# so the hand starts turned back by that tilt about the cup's centre; the grasp is made in this pose. The cup then
+# stands upright (0.5-0.6 deg after 60 steps, seeds 0-2) at [0.539, 0.300, 0.868].
 FACILITATING_UPRIGHT_Q = (-0.03606, -0.03606, 0.80649, -0.58905)
 FACILITATING_UPRIGHT_P = (0.5479, 0.6065, 0.8937)
 # On the table (start="table"): the block rests turned so that the block grasp's hand is palm down, fingers
@@ -31,7 +31,7 @@ CUP_ON_TABLE_Q = (0.7071068, 0.0, 0.0, -0.7071068)
 class BlockInCupEnv(BimanualEnv):
     """
     **Task Description:**
-    Two floating Shadow hands hold a 5 cm block (dominant, right hand) and an open cup (facilitating,
+    Two floating Shadow hands hold a 4 cm block (dominant, right hand) and an open cup (facilitating,
     left hand) in the air, with no table. They must coordinate to put the block into the cup.
 
     **Randomizations:**
@@ -47,14 +47,26 @@ class BlockInCupEnv(BimanualEnv):
     **Success Conditions:**
     - the block centre is within 0.035 m of the cup centre (only possible with the block inside).
 
+    Calibrated with the reference solution (``asymdex_ms/solutions/block_in_cup.py``: carry the block over the
+    mouth, open the hand; 60/60 on seeds 0-59, 105 steps on average over seeds 0-19; ``python -m asymdex_ms.solve
+    --env-id BlockInCup-v1 --episodes 20``):
+    - the block is a 4 cm cube (it was 5 cm): a 5 cm cube wedged diagonally across the 8 cm mouth, 4.8-5.0 cm
+      above the cup's centre, and only drops within ~2 mm of the axis went in. 4 cm in 8 cm is the real-world
+      task's ratio (a 5 cm block, a 10 cm cup); even the cube's space diagonal (6.9 cm) fits the mouth. A 10 cm
+      cup was tried: the Shadow hand's palm-up grasp does not hold an 11 cm wide cup (it slides off the palm).
+    - the block grasp squeezes (the J1 targets 1.1 rad, past contact; they were 0.6, which the fingers reached
+      without touching): shaken at alpha 1 (the dominant base at full speed, 10 steps each way along and about
+      each axis), the block was lost on 2 of 3 seeds and now moves < 0.2 mm in the hand.
+    - the cup stands upright in the facilitating hand (see FACILITATING_UPRIGHT_Q above).
+
     **Failure:** the block or the cup falls to the ground (episodes also end at the time limit:
     150 control steps = 2.5 s at 60 Hz, in the range Bi-DexHands uses for its Shadow tasks).
 
-    Objects: block 0.05 m cube, 0.0625 kg; cup outer diameter 0.09 m, inner 0.08 m, height 0.09 m,
+    Objects: block 0.04 m cube, 0.032 kg; cup outer diameter 0.09 m, inner 0.08 m, height 0.09 m,
     bottom 0.008 m, concave collision from 30-odd coacd convex parts.
     """
 
-    block_half_size = 0.025
+    block_half_size = 0.02
     cup_dims = dict(outer_radius=0.045, inner_radius=0.04, height=0.09, bottom=0.008)
     object_density = 500.0
     success_distance = 0.035
@@ -76,9 +88,9 @@ class BlockInCupEnv(BimanualEnv):
     grasp_seeds = dict(
         dominant=GraspSeed(
             # the block against the palm, proximal phalanges folded under it, the thumb across it
-            object_in_base=[0.0, -0.037, 0.335, 1.0, 0.0, 0.0, 0.0],
+            object_in_base=[0.0, -0.032, 0.338, 1.0, 0.0, 0.0, 0.0],
             close=dict(
-                FFJ2=1.57, FFJ1=0.6, MFJ2=1.57, MFJ1=0.6, RFJ2=1.57, RFJ1=0.6, LFJ4=0.3, LFJ2=1.57, LFJ1=0.6,
+                FFJ2=1.57, FFJ1=1.1, MFJ2=1.57, MFJ1=1.1, RFJ2=1.57, RFJ1=1.1, LFJ4=0.3, LFJ2=1.57, LFJ1=1.1,
                 THJ4=1.2, THJ3=1.2, THJ2=0.2, THJ1=0.5, THJ0=-0.3,
             ),
         ),

@@ -38,6 +38,7 @@ class BlockInCupArmEnv(ArmBimanualEnv, BlockInCupEnv):
     bottom 0.008 m, concave collision from coacd convex parts.
     """
 
+    block_half_size = 0.025  # the paper's real-world 5 cm block (BlockInCup-v1's is 4 cm)
     cup_dims = dict(outer_radius=0.055, inner_radius=0.05, height=0.08, bottom=0.008)
     hand_starts = dict(
         dominant=ArmStart(

@@ -6,12 +6,13 @@ from mani_skill.utils.registration import register_env
 from asymdex_ms.assets import objects
 from asymdex_ms.envs.bimanual import BimanualEnv, hand_orientation, HandStart, world_point
 from asymdex_ms.envs.building import mesh_actor
-from asymdex_ms.envs.grasps import GraspSeed
-from asymdex_ms.envs.tasks.block_in_cup import FACILITATING_NOMINAL_Q, BlockInCupEnv
+from asymdex_ms.envs.grasps import POWER_GRASP, GraspSeed
 
 # Dominant (right) hand: forearm horizontal along +x, palm down, index side toward the other
 # hand; it holds the small cup by its handle in an overhand grip, the cup beside the index finger.
 DOMINANT_NOMINAL_Q = hand_orientation(fingers=[1, 0, 0], palm=[0, 0, -1])
+# Facilitating (left) hand: forearm horizontal, fingers toward -y, palm up; the cup stands on the palm.
+FACILITATING_NOMINAL_Q = hand_orientation(fingers=[0, -1, 0], palm=[0, 0, 1])
 
 
 @register_env("Stack-v1", max_episode_steps=150)
@@ -34,8 +35,7 @@ class StackEnv(BimanualEnv):
     **Failure:** either cup falls to the ground (episodes also end at the time limit: 150 control
     steps = 2.5 s at 60 Hz).
 
-    Objects: facilitating cup as in BlockInCup-v1 (outer diameter 0.09 m, inner 0.08 m, height
-    0.09 m, bottom 0.008 m); dominant cup outer diameter 0.07 m, inner 0.062 m, height 0.104 m,
+    Objects: facilitating cup outer diameter 0.09 m, inner 0.08 m, height 0.09 m, bottom 0.008 m; dominant cup outer diameter 0.07 m, inner 0.062 m, height 0.104 m,
     bottom 0.005 m, with a 0.14 m long, 0.014 m square handle flush with its rim. Nested, the small
     cup's rim stands only 0.022 m above the other's: too little for fingers, so the hand holds the
     handle and its fist stays outside the outer cup.
@@ -43,7 +43,7 @@ class StackEnv(BimanualEnv):
     """
 
     cup_dims = dict(
-        facilitating=BlockInCupEnv.cup_dims,
+        facilitating=dict(outer_radius=0.045, inner_radius=0.04, height=0.09, bottom=0.008),
         dominant=dict(outer_radius=0.035, inner_radius=0.031, height=0.104, bottom=0.005, handle=(0.14, 0.014, 0.014)),
     )
     object_density = 500.0
@@ -65,7 +65,11 @@ class StackEnv(BimanualEnv):
             object_in_base=[0.101, -0.072, 0.38, 0.7071068, -0.7071068, 0.0, 0.0],
             close=dict(FFJ2=1.3, FFJ1=1.5, MFJ2=1.3, MFJ1=1.5, RFJ2=1.3, RFJ1=1.5, LFJ2=1.3, LFJ1=1.5),
         ),
-        facilitating=BlockInCupEnv.grasp_seeds["facilitating"],
+        facilitating=GraspSeed(
+            # cup axis along the palm normal (the hand's -y), i.e. standing on the palm, mouth up
+            object_in_base=[-0.01, -0.057, 0.335, 0.7071068, 0.7071068, 0.0, 0.0],
+            close=dict(POWER_GRASP),
+        ),
     )
 
     def _load_objects(self, options: dict):
