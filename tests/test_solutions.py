@@ -24,16 +24,21 @@ def test_the_reference_solution_succeeds(env_id, capsys):
     assert capsys.readouterr().out.splitlines()[-1] == "success rate 1.00 (2/2)"
 
 
-def test_the_solution_ends_with_the_cap_gripped_by_two_fingers():
-    """The success is a grip (a cap pulled off by a force alone is no success: tests/test_tasks.py)."""
-    env = make("BottleCap-v1")
-    solution = SOLUTIONS["BottleCap-v1"](env)
-    env.reset(seed=0)
+def _solved(env_id, seed):
+    """Run the solution for one episode; the env (to inspect, then close) and the last step's info."""
+    env = make(env_id)
+    solution = SOLUTIONS[env_id](env)
+    env.reset(seed=seed)
     solution.reset(env)
-    for _ in range(125):
+    while True:
         _, _, terminated, truncated, info = env.step(solution.act(env))
         if (terminated | truncated).any():
-            break
+            return env, info
+
+
+def test_the_solution_ends_with_the_cap_gripped_by_two_fingers():
+    """The success is a grip (a cap pulled off by a force alone is no success: tests/test_tasks.py)."""
+    env, info = _solved("BottleCap-v1", seed=0)
     u = env.unwrapped
     links = u.dominant.robot.links_map
     index, middle = (sum(u.scene.get_pairwise_contact_forces(links[f"{f}{part}"], u.cap).norm(dim=-1)
@@ -45,14 +50,7 @@ def test_the_solution_ends_with_the_cap_gripped_by_two_fingers():
 
 def test_the_block_is_dropped_into_the_cup():
     """The success is a drop: the block rests inside the cup's walls and the dominant hand no longer touches it."""
-    env = make("BlockInCup-v1")
-    solution = SOLUTIONS["BlockInCup-v1"](env)
-    env.reset(seed=0)
-    solution.reset(env)
-    for _ in range(150):
-        _, _, terminated, truncated, info = env.step(solution.act(env))
-        if (terminated | truncated).any():
-            break
+    env, info = _solved("BlockInCup-v1", seed=0)
     u = env.unwrapped
     block = se3.quaternion_apply(se3.quaternion_invert(u.cup.pose.q), u.block.pose.p - u.cup.pose.p)[0]
     touch = sum(u.scene.get_pairwise_contact_forces(link, u.block).norm(dim=-1) for link in u.dominant.robot.links)
