@@ -7,6 +7,7 @@ import json
 
 import h5py
 import pytest
+import torch
 
 from mani_skill.trajectory import replay_trajectory
 
@@ -14,6 +15,7 @@ from conftest import make
 
 from asymdex_ms import solve
 from asymdex_ms.envs import se3
+from asymdex_ms.envs.relative_control import relative_pose
 from asymdex_ms.solutions import SOLUTIONS
 
 
@@ -60,6 +62,20 @@ def test_the_block_is_dropped_into_the_cup():
     assert touch[0] == 0.0
 
 
+def test_the_small_cup_is_nested_and_the_big_one_stays_in_its_grasp():
+    """Stack-v1's success is a nesting: the small cup upright down inside the big one, which the facilitating hand
+    still holds where its grasp put it (within 1 cm)."""
+    env, info = _solved("Stack-v1", seed=0)
+    u = env.unwrapped
+    small = se3.quaternion_apply(se3.quaternion_invert(u.cup_f.pose.q), u.cup_d.pose.p - u.cup_f.pose.p)[0]
+    base = u.facilitating.base_link.pose
+    held = relative_pose(base.p, base.q, u.cup_f.pose.p, u.cup_f.pose.q)[0][0]
+    env.close()
+    assert info["success"][0]
+    assert small[:2].norm() < 0.005 and small[2] < 0.02  # on the axis, down at the bottom
+    assert (held - torch.tensor(u.grasps["facilitating"].object_in_base[:3])).norm() < 0.01
+
+
 def test_solve_records_successful_demonstrations_that_replay(tmp_path):
     solve.main(solve.Args(env_id="BottleCap-v1", episodes=2, seed=0, record_dir=tmp_path))
     trajectory = tmp_path / "BottleCap-v1.h5"
@@ -75,7 +91,7 @@ def test_solve_records_successful_demonstrations_that_replay(tmp_path):
 
 
 @pytest.mark.parametrize("argv, message", [
-    (["--env-id", "Switch-v1"], "no reference solution for 'Switch-v1'; solved tasks: ['BlockInCup-v1', 'BottleCap-v1']"),
+    (["--env-id", "Switch-v1"], "no reference solution for 'Switch-v1'; solved tasks: ['BlockInCup-v1', 'BottleCap-v1', 'Stack-v1']"),
     (["--episodes", "0"], "--episodes must be at least 1, got 0"),
     (["--render-video"], "--render-video writes into --record-dir: give one"),
 ])  # fmt: skip

@@ -7,5 +7,6 @@ action, in the ``asymdex`` space at the default alpha and randomization. Each is
 """
 from asymdex_ms.solutions.block_in_cup import BlockInCupSolution
 from asymdex_ms.solutions.bottle_cap import BottleCapSolution
+from asymdex_ms.solutions.stack import StackSolution
 
-SOLUTIONS = {"BlockInCup-v1": BlockInCupSolution, "BottleCap-v1": BottleCapSolution}
+SOLUTIONS = {"BlockInCup-v1": BlockInCupSolution, "BottleCap-v1": BottleCapSolution, "Stack-v1": StackSolution}

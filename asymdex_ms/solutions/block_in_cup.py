@@ -1,21 +1,19 @@
 """BlockInCup-v1's reference solution: carry the block above the cup's mouth, then open the hand slowly.
 
 Planned in P_f (the cup's frame), where the relative command acts (Eq. 1), so both hands move and the plan does not
-chase the cup. The block's measured position is steered to a point on the cup's axis above the rim. Near the cup
-the block first rises to that height, as the dominant forearm stands 0.3 m above the block and would sweep through
-the cup and the facilitating hand. The hand keeps its orientation relative to the cup. Over the mouth the dominant
-fingers open at 0.03 rad per step (opening them at the full 0.1 rad per step flings the block sideways: 3/10) and
-the block drops in.
+chase the cup. The block's measured position is steered to a point on the cup's axis above the rim (near the cup,
+rising first: ``approach.rising_first``). The hand keeps its orientation relative to the cup. Over the mouth the
+dominant fingers open at 0.03 rad per step and the block drops in (opened at the full 0.1 rad per step, they fling
+the block sideways: 2/10 on seeds 0-9).
 """
 import torch
 
 from asymdex_ms.envs import se3
 from asymdex_ms.envs.relative_control import relative_pose
+from asymdex_ms.solutions.approach import in_frame, rising_first
 
 CARRY, RELEASE = range(2)
 DROP_HEIGHT = 0.145  # m from the cup's centre up to the block's centre when it is let go (the rim is at 0.045)
-CLEAR = 0.2  # m: closer than this to the cup's axis, the block rises before it moves across
-LEVEL = 0.02  # m: "below the drop height"
 GAIN = 0.5  # share of the position error commanded per step (1 overshoots: the bases lag their targets)
 OPEN_RATE = 0.3  # finger action while letting go (x 0.1 rad per step)
 
@@ -34,10 +32,7 @@ class BlockInCupSolution:
     def act(self, env) -> torch.Tensor:
         u = env.unwrapped
         P_f, base = u.facilitating_object.pose, u.dominant.base_link.pose
-        block = se3.quaternion_apply(se3.quaternion_invert(P_f.q), u.block.pose.p - P_f.p)
-        error = self.above_mouth - block
-        rising = (error[:, 2] > LEVEL) & (error[:, :2].norm(dim=-1) < CLEAR)
-        error[:, :2] = torch.where(rising[:, None], 0.0, error[:, :2])
+        error = rising_first(self.above_mouth - in_frame(P_f, u.block.pose.p))
         self.phase = torch.where((self.phase == CARRY) & (error.norm(dim=-1) < 0.004), RELEASE, self.phase)
         opening = (-u.finger_targets("dominant") / u.finger_action_scale).clamp(-OPEN_RATE, OPEN_RATE)
         fingers = torch.where((self.phase == RELEASE)[:, None], opening, 0.0)

@@ -11,8 +11,11 @@ from asymdex_ms.envs.grasps import POWER_GRASP, GraspSeed
 # Dominant (right) hand: forearm horizontal along +x, palm down, index side toward the other
 # hand; it holds the small cup by its handle in an overhand grip, the cup beside the index finger.
 DOMINANT_NOMINAL_Q = hand_orientation(fingers=[1, 0, 0], palm=[0, 0, -1])
-# Facilitating (left) hand: forearm horizontal, fingers toward -y, palm up; the cup stands on the palm.
-FACILITATING_NOMINAL_Q = hand_orientation(fingers=[0, -1, 0], palm=[0, 0, 1])
+# Facilitating (left) hand: BlockInCup-v1's start (the same cup, grasp and place): the nominal pose (forearm
+# horizontal, fingers toward -y, palm up) turned back about the cup's centre by the 17.8 deg that the grasp tilts
+# the cup there, so that the cup stands upright on the palm.
+FACILITATING_UPRIGHT_Q = (-0.03606, -0.03606, 0.80649, -0.58905)
+FACILITATING_UPRIGHT_P = (0.5479, 0.6065, 0.8937)
 
 
 @register_env("Stack-v1", max_episode_steps=150)
@@ -26,17 +29,25 @@ class StackEnv(BimanualEnv):
     **Randomizations:**
     - dominant hand base position x ~ U(0.3, 0.7), y ~ U(-0.2, 0.0), z ~ U(0.7, 1.1)
     - dominant hand base rotated about its forearm axis by U(-1.57, 1.57) rad
-    - facilitating hand base fixed at [0.55, 0.6, 0.8]
+    - facilitating hand base fixed at [0.548, 0.607, 0.894], turned so that the cup stands upright in it (it
+      started at [0.55, 0.6, 0.8] in the nominal pose, where the grasp leaves the cup tilted 17.8 deg)
     - both cups start in their hands' grasps (held by contact and friction only)
 
     **Success Conditions:**
     - the cup centres are within 0.02 m (the small cup nested within 5 mm of the other's bottom).
 
+    Calibrated with the reference solution (``asymdex_ms/solutions/stack.py``: turn the small cup upright, carry
+    it over the mouth, lower it in; 19/20 on seeds 0-19 in 77 steps on average, 57/60 on seeds 0-59;
+    ``python -m asymdex_ms.solve --env-id Stack-v1 --episodes 20``): the facilitating hand starts turned so that
+    the cup stands upright (1.0-1.2 deg after 60 steps, seeds 0-2; it was 17.8 deg; the cup grasp is made in that
+    pose). The facilitating grasp keeps the cup while the small cup is pressed into it (aimed 1 cm below where it
+    rests): the cup stays within 3.4 mm of where the grasp holds it (seeds 0-4).
+
     **Failure:** either cup falls to the ground (episodes also end at the time limit: 150 control
     steps = 2.5 s at 60 Hz).
 
-    Objects: facilitating cup outer diameter 0.09 m, inner 0.08 m, height 0.09 m, bottom 0.008 m; dominant cup outer diameter 0.07 m, inner 0.062 m, height 0.104 m,
-    bottom 0.005 m, with a 0.14 m long, 0.014 m square handle flush with its rim. Nested, the small
+    Objects: facilitating cup outer diameter 0.09 m, inner 0.08 m, height 0.09 m, bottom 0.008 m; dominant cup
+    outer diameter 0.07 m, inner 0.062 m, height 0.104 m, bottom 0.005 m, with a 0.14 m long, 0.014 m square handle flush with its rim. Nested, the small
     cup's rim stands only 0.022 m above the other's: too little for fingers, so the hand holds the
     handle and its fist stays outside the outer cup.
     Both have concave collision from coacd convex parts.
@@ -51,7 +62,7 @@ class StackEnv(BimanualEnv):
     camera_look_at = ([1.4, -0.1, 1.15], [0.74, 0.2, 0.8])
     hand_starts = dict(
         dominant=HandStart(low=(0.3, -0.2, 0.7), high=(0.7, 0.0, 1.1), q=DOMINANT_NOMINAL_Q, roll=1.57),
-        facilitating=HandStart(low=(0.55, 0.6, 0.8), high=(0.55, 0.6, 0.8), q=FACILITATING_NOMINAL_Q),
+        facilitating=HandStart(low=FACILITATING_UPRIGHT_P, high=FACILITATING_UPRIGHT_P, q=torch.tensor(FACILITATING_UPRIGHT_Q)),
     )
 
     @classmethod

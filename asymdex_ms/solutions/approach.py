@@ -1,0 +1,20 @@
+"""What the cup tasks' solutions share: an object's place in P_f, and steering it to a point above a cup's mouth."""
+import torch
+
+from asymdex_ms.envs import se3
+
+CLEAR = 0.2  # m: closer than this to the cup's axis, the object rises before it moves across
+LEVEL = 0.02  # m: "below the goal's height"
+
+
+def in_frame(frame, p: torch.Tensor) -> torch.Tensor:
+    """World points ``p`` (N, 3) in the frame of the pose ``frame`` (P_f, where the relative command acts)."""
+    return se3.quaternion_apply(se3.quaternion_invert(frame.q), p - frame.p)
+
+
+def rising_first(error: torch.Tensor) -> torch.Tensor:
+    """The position error (N, 3) in the cup's frame, with no motion across while the object is near the cup's
+    axis and below the goal: the dominant forearm stands 0.3-0.4 m above the object and would sweep through the
+    cup and the facilitating hand."""
+    rising = (error[:, 2] > LEVEL) & (error[:, :2].norm(dim=-1) < CLEAR)
+    return torch.cat([torch.where(rising[:, None], 0.0, error[:, :2]), error[:, 2:]], dim=-1)
