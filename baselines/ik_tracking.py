@@ -5,7 +5,8 @@ joint), the base target is set and the env runs 90 control steps (1.5 s) with ze
 the error between the simulated hand base (its link pose) and the target, median and 95th percentile, and how
 many control steps the IK counted a target unreachable. Targets where the arm ends up blocked by contact (a
 joint more than 0.1 rad from its target, e.g. a hand pushed into the other hand) are counted and reported
-apart: that error is the collision's, not the IK's.
+apart: that error is the collision's, not the IK's. The env's bound on how far a base target may lead the base
+(``max_base_lead``) is lifted: it would pull these targets back, and the base would stop short of them.
 """
 import json
 import sys
@@ -20,6 +21,7 @@ from asymdex_ms.envs import se3
 def measure(env_id="BlockInCupArm-v1", targets=30, steps=90, seed=0) -> dict:
     env = gym.make(env_id, space="sym", num_envs=1, observation_noise=False, action_noise=False, randomize_friction=False)
     u = env.unwrapped
+    u.max_base_lead = (float("inf"), float("inf"))  # the targets jump 0.3 rad per joint: no lead bound here
     g = torch.Generator().manual_seed(seed)
     rows = {}
     for role in ("dominant", "facilitating"):

@@ -91,7 +91,7 @@ def test_solve_records_successful_demonstrations_that_replay(tmp_path):
 
 
 @pytest.mark.parametrize("argv, message", [
-    (["--env-id", "Switch-v1"], "no reference solution for 'Switch-v1'; solved tasks: ['BlockInCup-v1', 'BottleCap-v1', 'Stack-v1']"),
+    (["--env-id", "Switch-v1"], "no reference solution for 'Switch-v1'; solved tasks: ['BlockInCup-v1', 'BlockInCupArm-v1', 'BottleCap-v1', 'Stack-v1']"),
     (["--episodes", "0"], "--episodes must be at least 1, got 0"),
     (["--render-video"], "--render-video writes into --record-dir: give one"),
 ])  # fmt: skip

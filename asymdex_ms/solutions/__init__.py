@@ -9,4 +9,9 @@ from asymdex_ms.solutions.block_in_cup import BlockInCupSolution
 from asymdex_ms.solutions.bottle_cap import BottleCapSolution
 from asymdex_ms.solutions.stack import StackSolution
 
-SOLUTIONS = {"BlockInCup-v1": BlockInCupSolution, "BottleCap-v1": BottleCapSolution, "Stack-v1": StackSolution}
+SOLUTIONS = {
+    "BlockInCup-v1": BlockInCupSolution,
+    "BlockInCupArm-v1": BlockInCupSolution,  # the same plan: it reads only the objects and the hands' bases
+    "BottleCap-v1": BottleCapSolution,
+    "Stack-v1": StackSolution,
+}

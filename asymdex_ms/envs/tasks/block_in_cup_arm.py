@@ -1,4 +1,5 @@
 import numpy as np
+import sapien
 
 from mani_skill.utils.registration import register_env
 
@@ -26,10 +27,18 @@ class BlockInCupArmEnv(ArmBimanualEnv, BlockInCupEnv):
       [0, 0.8, 0, pi/2 + 0.5, 0, -1.3, 0] plus U(-0.1, 0.1) on joints 4-7
     - block and cup start in their hands' grasps (held by contact and friction only)
     - observation noise of the paper's table (``observation_noise=False`` turns it off)
-    - the arms stand side by side 0.3 m apart, both facing +x (see arm_bimanual.py)
+    - the arms face each other across the cup: the facilitating arm at the origin facing +x, the dominant arm
+      1.59 m ahead of it facing -x; the block starts 0.3 m from the cup, 0.17 m below its rim
 
     **Success Conditions:**
     - the block centre is within 0.035 m of the cup centre (only possible with the block inside).
+
+    Why the arms face each other: standing side by side 0.3 m apart (the base's default, both facing +x), the
+    dominant arm's wrist (SphericalWrist2) ran into the facilitating arm's HalfArm2 link (104 N) as the hands met
+    between the arms at alpha 0.5, and both base targets were blocked: BlockInCup-v1's reference solution failed
+    10/10 there. Facing each other, the arms come from opposite sides, and the same solution
+    (``asymdex_ms/solutions/block_in_cup.py``) succeeds on 60/60 seeds (0-59), in 64 steps on average over seeds
+    0-19 (``python -m asymdex_ms.solve --env-id BlockInCupArm-v1 --episodes 20``).
 
     **Failure:** the block or the cup falls to the ground (episodes also end at the time limit:
     150 control steps = 2.5 s at 60 Hz).
@@ -39,6 +48,8 @@ class BlockInCupArmEnv(ArmBimanualEnv, BlockInCupEnv):
     """
 
     block_half_size = 0.025  # the paper's real-world 5 cm block (BlockInCup-v1's is 4 cm)
+    robot_poses = (sapien.Pose(p=[1.59, -0.18, 0.6], q=[0.0, 0.0, 0.0, 1.0]), sapien.Pose(p=[0.0, -0.15, 0.6]))
+    camera_look_at = ([0.75, -0.95, 1.3], [0.75, -0.18, 0.9])  # from the side: the arms face each other in x
     cup_dims = dict(outer_radius=0.055, inner_radius=0.05, height=0.08, bottom=0.008)
     hand_starts = dict(
         dominant=ArmStart(
