@@ -7,19 +7,14 @@ from mani_skill.utils.registration import register_env
 from asymdex_ms.assets import objects
 from asymdex_ms.envs.bimanual import BimanualEnv, hand_orientation, HandStart, world_point
 from asymdex_ms.envs.building import mesh_actor
-from asymdex_ms.envs.grasps import POWER_GRASP, GraspSeed
+from asymdex_ms.envs.grasps import GraspSeed
+from asymdex_ms.envs.tasks.common import CUP_ON_PALM, CUP_UPRIGHT_START, SHADOW_CUP
 from asymdex_ms.grasp.acquisition import OnTable
 
 # Dominant (right) hand: forearm vertical, fingers down, palm facing the other hand; the "axis
 # along the arm" of the randomized rotation is then the vertical.
 DOMINANT_NOMINAL_Q = hand_orientation(fingers=[0, 0, -1], palm=[0, 1, 0])
-# Facilitating (left) hand: forearm horizontal, fingers toward -y, palm up; the cup stands on the palm.
-FACILITATING_NOMINAL_Q = hand_orientation(fingers=[0, -1, 0], palm=[0, 0, 1])
-# In this hand pose the cup grasp held the cup 18.6 deg off vertical (its axis settled at [-0.10, 0.30, 0.95]),
-# so the hand starts turned back by that tilt about the cup's centre; the grasp is made in this pose. The cup then
-# stands upright (0.5-0.6 deg after 60 steps, seeds 0-2) at [0.539, 0.300, 0.868].
-FACILITATING_UPRIGHT_Q = (-0.03606, -0.03606, 0.80649, -0.58905)
-FACILITATING_UPRIGHT_P = (0.5479, 0.6065, 0.8937)
+# Facilitating (left) hand: the cup stands upright on its palm (common.CUP_UPRIGHT_START).
 # On the table (start="table"): the block rests turned so that the block grasp's hand is palm down, fingers
 # towards +y (the cube looks the same either way); the cup is upright, turned so that its side grasp's
 # hand reaches it with the fingers towards -y (the cup looks the same either way).
@@ -57,7 +52,8 @@ class BlockInCupEnv(BimanualEnv):
     - the block grasp squeezes (the J1 targets 1.1 rad, past contact; they were 0.6, which the fingers reached
       without touching): shaken at alpha 1 (the dominant base at full speed, 10 steps each way along and about
       each axis), the block was lost on 2 of 3 seeds and now moves < 0.2 mm in the hand.
-    - the cup stands upright in the facilitating hand (see FACILITATING_UPRIGHT_Q above).
+    - the cup stands upright in the facilitating hand (0.5-0.6 deg after 60 steps, seeds 0-2; it was 18.6 deg:
+      ``common.CUP_UPRIGHT_START``).
 
     **Failure:** the block or the cup falls to the ground (episodes also end at the time limit:
     150 control steps = 2.5 s at 60 Hz, in the range Bi-DexHands uses for its Shadow tasks).
@@ -67,12 +63,12 @@ class BlockInCupEnv(BimanualEnv):
     """
 
     block_half_size = 0.02
-    cup_dims = dict(outer_radius=0.045, inner_radius=0.04, height=0.09, bottom=0.008)
+    cup_dims = SHADOW_CUP
     object_density = 500.0
     success_distance = 0.035
     hand_starts = dict(
         dominant=HandStart(low=(0.3, -0.2, 0.7), high=(0.7, 0.0, 1.1), q=DOMINANT_NOMINAL_Q, roll=1.57),
-        facilitating=HandStart(low=FACILITATING_UPRIGHT_P, high=FACILITATING_UPRIGHT_P, q=torch.tensor(FACILITATING_UPRIGHT_Q)),
+        facilitating=CUP_UPRIGHT_START,
     )
     table_starts = dict(
         dominant=OnTable(low=(0.45, 0.0), high=(0.55, 0.1), height=block_half_size, q=BLOCK_ON_TABLE_Q, yaw=0.3),
@@ -94,11 +90,7 @@ class BlockInCupEnv(BimanualEnv):
                 THJ4=1.2, THJ3=1.2, THJ2=0.2, THJ1=0.5, THJ0=-0.3,
             ),
         ),
-        facilitating=GraspSeed(
-            # cup axis along the palm normal (the hand's -y), i.e. standing on the palm, mouth up
-            object_in_base=[-0.01, -0.057, 0.335, 0.7071068, 0.7071068, 0.0, 0.0],
-            close=dict(POWER_GRASP),
-        ),
+        facilitating=CUP_ON_PALM,
     )
 
     def _load_objects(self, options: dict):

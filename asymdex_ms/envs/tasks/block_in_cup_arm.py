@@ -1,4 +1,3 @@
-import numpy as np
 import sapien
 
 from mani_skill.utils.registration import register_env
@@ -7,8 +6,8 @@ from asymdex_ms.envs.arm_bimanual import ArmBimanualEnv, standing_on_palm
 from asymdex_ms.envs.bimanual import ArmStart
 from asymdex_ms.envs.grasps import GraspSeed
 from asymdex_ms.envs.tasks.block_in_cup import BlockInCupEnv
+from asymdex_ms.envs.tasks.common import ARM_CUP, HALF_PI
 
-HALF_PI = np.pi / 2
 
 
 @register_env("BlockInCupArm-v1", max_episode_steps=150)
@@ -50,7 +49,7 @@ class BlockInCupArmEnv(ArmBimanualEnv, BlockInCupEnv):
     block_half_size = 0.025  # the paper's real-world 5 cm block (BlockInCup-v1's is 4 cm)
     robot_poses = (sapien.Pose(p=[1.59, -0.18, 0.6], q=[0.0, 0.0, 0.0, 1.0]), sapien.Pose(p=[0.0, -0.15, 0.6]))
     camera_look_at = ([0.75, -0.95, 1.3], [0.75, -0.18, 0.9])  # from the side: the arms face each other in x
-    cup_dims = dict(outer_radius=0.055, inner_radius=0.05, height=0.08, bottom=0.008)
+    cup_dims = ARM_CUP
     hand_starts = dict(
         dominant=ArmStart(
             q=(0.0, 0.8, 0.0, HALF_PI + 0.5, 0.0, -1.3, -HALF_PI),

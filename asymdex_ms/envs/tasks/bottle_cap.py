@@ -5,16 +5,14 @@ from mani_skill.utils.registration import register_env
 
 from asymdex_ms.envs.bimanual import BimanualEnv, HandStart, hand_orientation, world_point
 from asymdex_ms.envs.building import seat_with_detent
-from asymdex_ms.envs.grasps import GraspSeed
+from asymdex_ms.envs.tasks.common import ALONG_Z, BOTTLE_ACROSS_PALM, BOTTLE_HALF_LENGTH, BOTTLE_RADIUS, FINGERS_MINUS_Y_PALM_UP
 from asymdex_ms.grasp.acquisition import OnTable
 
 # Both forearms horizontal and pointing at each other along y, as the bases are 0.8 m apart in y.
 # Dominant (right) hand: palm down, reaching over the bottle.
 DOMINANT_NOMINAL_Q = hand_orientation(fingers=[0, 1, 0], palm=[0, 0, -1])
-# Facilitating (left) hand: palm up, the bottle lying across it, the cap past the little finger.
-FACILITATING_NOMINAL_Q = hand_orientation(fingers=[0, -1, 0], palm=[0, 0, 1])
-# Cylinders in SAPIEN run along x; this pose turns them along the bottle's z axis.
-ALONG_Z = [0.7071068, 0.0, -0.7071068, 0.0]
+# Facilitating (left) hand: palm up (FINGERS_MINUS_Y_PALM_UP), the bottle lying across it, the cap past the little
+# finger.
 
 
 @register_env("BottleCap-v1", max_episode_steps=125)
@@ -60,7 +58,7 @@ class BottleCapEnv(BimanualEnv):
     before the success distance. There is no thread: twisting alone does not loosen it.
     """
 
-    body_radius, body_half_length = 0.042, 0.035
+    body_radius, body_half_length = BOTTLE_RADIUS, BOTTLE_HALF_LENGTH
     neck_radius, neck_half_length = 0.014, 0.006
     cap_radius, cap_half_length = 0.018, 0.009
     cap_seat = 0.05  # cap centre on the bottle axis when seated (it covers the neck's top)
@@ -77,7 +75,7 @@ class BottleCapEnv(BimanualEnv):
     camera_look_at = ([0.05, -0.05, 0.85], [0.52, 0.2, 0.52])
     hand_starts = dict(
         dominant=HandStart(low=(0.58, -0.21, 0.58), high=(0.62, -0.19, 0.62), q=DOMINANT_NOMINAL_Q, roll=1.0),
-        facilitating=HandStart(low=(0.53, 0.59, 0.43), high=(0.57, 0.61, 0.45), q=FACILITATING_NOMINAL_Q, roll=0.5),
+        facilitating=HandStart(low=(0.53, 0.59, 0.43), high=(0.57, 0.61, 0.45), q=FINGERS_MINUS_Y_PALM_UP, roll=0.5),
     )
     # on the table the bottle lies on its side along x, the cap towards +x as in the hand, so that the
     # facilitating hand takes it palm down with the in-hand grasp and turns it palm up while lifting it
@@ -85,16 +83,7 @@ class BottleCapEnv(BimanualEnv):
         facilitating=OnTable(low=(0.5, 0.2), high=(0.6, 0.3), height=body_radius, q=(0.5, 0.5, 0.5, 0.5), yaw=0.3),
     )
     table_center = (0.55, 0.25)
-    grasp_seeds = dict(
-        facilitating=GraspSeed(
-            # the bottle axis along the hand's x (across the palm), the fingers and thumb around it
-            object_in_base=[-0.005, -0.054, 0.382, 0.7071068, 0.0, 0.7071068, 0.0],
-            close=dict(
-                FFJ2=1.35, FFJ1=1.35, MFJ2=1.35, MFJ1=1.35, RFJ2=1.35, RFJ1=1.35, LFJ2=1.35, LFJ1=1.35,
-                THJ4=1.0, THJ3=0.9, THJ1=0.4,
-            ),
-        ),
-    )
+    grasp_seeds = dict(facilitating=BOTTLE_ACROSS_PALM)
 
     def _load_objects(self, options: dict):
         glass = sapien.render.RenderMaterial(base_color=[0.3, 0.7, 0.5, 1])

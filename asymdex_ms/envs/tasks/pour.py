@@ -13,9 +13,8 @@ from asymdex_ms.envs.arm_bimanual import ArmBimanualEnv, standing_on_palm
 from asymdex_ms.envs.bimanual import ArmStart, world_point
 from asymdex_ms.envs.building import mesh_actor
 from asymdex_ms.envs.grasps import GraspSeed
-from asymdex_ms.envs.tasks.block_in_cup_arm import BlockInCupArmEnv
+from asymdex_ms.envs.tasks.common import ARM_CUP, HALF_PI
 
-HALF_PI = np.pi / 2
 
 
 @register_env("Pour-v1", max_episode_steps=200)
@@ -48,7 +47,7 @@ class PourEnv(ArmBimanualEnv):
 
     cup_dims = dict(
         dominant=dict(outer_radius=0.035, inner_radius=0.031, height=0.08, bottom=0.005, handle=(0.11, 0.024, 0.02)),
-        facilitating=BlockInCupArmEnv.cup_dims,
+        facilitating=ARM_CUP,
     )
     object_density = 500.0
     bean_radius, bean_density, bean_layers = 0.006, 1000.0, 3

@@ -4,18 +4,14 @@ import torch
 from mani_skill.utils.registration import register_env
 
 from asymdex_ms.assets import objects
-from asymdex_ms.envs.bimanual import BimanualEnv, hand_orientation, HandStart, world_point
+from asymdex_ms.envs.bimanual import BimanualEnv, HandStart, world_point
 from asymdex_ms.envs.building import mesh_actor
-from asymdex_ms.envs.grasps import POWER_GRASP, GraspSeed
+from asymdex_ms.envs.grasps import GraspSeed
+from asymdex_ms.envs.tasks.common import CUP_ON_PALM, CUP_UPRIGHT_START, FINGERS_X_PALM_DOWN, SHADOW_CUP
 
-# Dominant (right) hand: forearm horizontal along +x, palm down, index side toward the other
-# hand; it holds the small cup by its handle in an overhand grip, the cup beside the index finger.
-DOMINANT_NOMINAL_Q = hand_orientation(fingers=[1, 0, 0], palm=[0, 0, -1])
-# Facilitating (left) hand: BlockInCup-v1's start (the same cup, grasp and place): the nominal pose (forearm
-# horizontal, fingers toward -y, palm up) turned back about the cup's centre by the 17.8 deg that the grasp tilts
-# the cup there, so that the cup stands upright on the palm.
-FACILITATING_UPRIGHT_Q = (-0.03606, -0.03606, 0.80649, -0.58905)
-FACILITATING_UPRIGHT_P = (0.5479, 0.6065, 0.8937)
+# Dominant (right) hand: forearm horizontal along +x, palm down, index side toward the other hand; it holds the
+# small cup by its handle in an overhand grip, the cup beside the index finger. Facilitating (left) hand:
+# BlockInCup-v1's, holding the same cup upright (common.CUP_UPRIGHT_START).
 
 
 @register_env("Stack-v1", max_episode_steps=150)
@@ -54,15 +50,15 @@ class StackEnv(BimanualEnv):
     """
 
     cup_dims = dict(
-        facilitating=dict(outer_radius=0.045, inner_radius=0.04, height=0.09, bottom=0.008),
+        facilitating=SHADOW_CUP,
         dominant=dict(outer_radius=0.035, inner_radius=0.031, height=0.104, bottom=0.005, handle=(0.14, 0.014, 0.014)),
     )
     object_density = 500.0
     success_distance = 0.02
     camera_look_at = ([1.4, -0.1, 1.15], [0.74, 0.2, 0.8])
     hand_starts = dict(
-        dominant=HandStart(low=(0.3, -0.2, 0.7), high=(0.7, 0.0, 1.1), q=DOMINANT_NOMINAL_Q, roll=1.57),
-        facilitating=HandStart(low=FACILITATING_UPRIGHT_P, high=FACILITATING_UPRIGHT_P, q=torch.tensor(FACILITATING_UPRIGHT_Q)),
+        dominant=HandStart(low=(0.3, -0.2, 0.7), high=(0.7, 0.0, 1.1), q=FINGERS_X_PALM_DOWN, roll=1.57),
+        facilitating=CUP_UPRIGHT_START,
     )
 
     @classmethod
@@ -76,11 +72,7 @@ class StackEnv(BimanualEnv):
             object_in_base=[0.101, -0.072, 0.38, 0.7071068, -0.7071068, 0.0, 0.0],
             close=dict(FFJ2=1.3, FFJ1=1.5, MFJ2=1.3, MFJ1=1.5, RFJ2=1.3, RFJ1=1.5, LFJ2=1.3, LFJ1=1.5),
         ),
-        facilitating=GraspSeed(
-            # cup axis along the palm normal (the hand's -y), i.e. standing on the palm, mouth up
-            object_in_base=[-0.01, -0.057, 0.335, 0.7071068, 0.7071068, 0.0, 0.0],
-            close=dict(POWER_GRASP),
-        ),
+        facilitating=CUP_ON_PALM,
     )
 
     def _load_objects(self, options: dict):

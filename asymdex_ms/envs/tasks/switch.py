@@ -6,8 +6,7 @@ from mani_skill.utils.registration import register_env
 
 from asymdex_ms.envs.bimanual import BimanualEnv, HandStart, hand_orientation, world_point
 from asymdex_ms.envs.building import seat_with_detent
-from asymdex_ms.envs.tasks.bottle_cap import ALONG_Z, BottleCapEnv
-from asymdex_ms.envs.tasks.stack import DOMINANT_NOMINAL_Q
+from asymdex_ms.envs.tasks.common import ALONG_Z, BOTTLE_ACROSS_PALM, BOTTLE_HALF_LENGTH, BOTTLE_RADIUS, FINGERS_X_PALM_DOWN
 
 # Both forearms horizontal along +x, side by side (the bases are 0.1-0.5 m apart in y). The dominant
 # (right) hand is palm down as in Stack-v1, its index side toward the other hand.
@@ -46,7 +45,7 @@ class SwitchEnv(BimanualEnv):
     ``button_hold_torque`` = 0.01 N m (a 0.55 N push at its end) and returns it when let go.
     """
 
-    housing_radius, housing_half_length = BottleCapEnv.body_radius, BottleCapEnv.body_half_length
+    housing_radius, housing_half_length = BOTTLE_RADIUS, BOTTLE_HALF_LENGTH
     rocker_half_size = (0.018, 0.012, 0.004)
     pivot_height = 0.006  # pivot above the end face, so the tilted rocker clears it
     button_range = 0.5585
@@ -56,10 +55,10 @@ class SwitchEnv(BimanualEnv):
     object_density = 150.0  # a light plastic housing (58 g)
     camera_look_at = ([0.95, -0.55, 1.05], [0.45, 0.0, 0.66])
     hand_starts = dict(
-        dominant=HandStart(low=(0.2, -0.25, 0.5), high=(0.6, -0.05, 0.9), q=DOMINANT_NOMINAL_Q, roll=1.0),
+        dominant=HandStart(low=(0.2, -0.25, 0.5), high=(0.6, -0.05, 0.9), q=FINGERS_X_PALM_DOWN, roll=1.0),
         facilitating=HandStart(low=(0.2, 0.05, 0.41), high=(0.6, 0.25, 0.81), q=FACILITATING_NOMINAL_Q, roll=1.0),
     )
-    grasp_seeds = dict(facilitating=BottleCapEnv.grasp_seeds["facilitating"])
+    grasp_seeds = dict(facilitating=BOTTLE_ACROSS_PALM)
 
     def _load_objects(self, options: dict):
         builder = self.scene.create_articulation_builder()

@@ -7,10 +7,9 @@ from mani_skill.utils.registration import register_env
 from asymdex_ms.envs import se3
 from asymdex_ms.envs.arm_bimanual import ArmBimanualEnv, standing_on_palm
 from asymdex_ms.envs.bimanual import ArmStart
+from asymdex_ms.envs.tasks.common import ALONG_Z, HALF_PI
 
-HALF_PI = np.pi / 2
 # Cylinders in SAPIEN run along x; this pose turns them along the jar's z axis.
-ALONG_Z = [0.7071068, 0.0, -0.7071068, 0.0]
 
 
 @register_env("TwistLid-v1", max_episode_steps=300)

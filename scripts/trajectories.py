@@ -1,0 +1,67 @@
+"""Seeded trajectories of every task, to check that a refactor changes no behaviour.
+
+    python scripts/trajectories.py --out /tmp/before.json       # before the change
+    python scripts/trajectories.py --compare /tmp/before.json   # after it: exit 1 and name what differs
+
+Each AsymDex env, in every space, is reset with seeds 0 and 1 and stepped with seeded uniform random actions
+(one CPU env). Per step, the observation, reward, success and failure are recorded; the file holds them as lists,
+and the comparison asks for equality to the last bit (CPU PhysX in one process is deterministic).
+"""
+import argparse
+import json
+import sys
+
+import gymnasium as gym
+import torch
+
+import asymdex_ms  # noqa: F401  (registers the envs)
+from asymdex_ms.cli import asymdex_env_ids
+
+SPACES = ("sym", "asym", "rel", "asymdex")
+
+
+def record(steps: int = 30, seeds=(0, 1)) -> dict:
+    runs = {}
+    for env_id in asymdex_env_ids():
+        for space in SPACES:
+            env = gym.make(env_id, num_envs=1, space=space, sim_backend="cpu")
+            for seed in seeds:
+                g = torch.Generator().manual_seed(seed)
+                obs, _ = env.reset(seed=seed)
+                rows = [obs[0].tolist()]
+                for _ in range(steps):
+                    action = torch.rand(env.action_space.shape, generator=g) * 2 - 1
+                    obs, reward, terminated, truncated, info = env.step(action)
+                    rows.append(obs[0].tolist() + [float(reward[0]), float(info["success"][0]), float(info["fail"][0])])
+                runs[f"{env_id} {space} seed {seed}"] = rows
+            env.close()
+    return runs
+
+
+def main(argv=None):
+    parser = argparse.ArgumentParser(prog="python scripts/trajectories.py", description=__doc__.splitlines()[0])
+    parser.add_argument("--out", help="write the trajectories to this JSON file")
+    parser.add_argument("--compare", help="compare with a file written by --out")
+    parser.add_argument("--steps", type=int, default=30)
+    args = parser.parse_args(argv)
+    if bool(args.out) == bool(args.compare):
+        parser.error("give one of --out or --compare")
+    if args.compare:
+        try:
+            before = json.load(open(args.compare))
+        except (OSError, ValueError) as e:
+            parser.error(f"cannot read {args.compare}: {e}")
+    runs = record(args.steps)
+    if args.out:
+        json.dump(runs, open(args.out, "w"))
+        print(f"wrote {len(runs)} trajectories to {args.out}")
+        return 0
+    differ = sorted(k for k in set(before) | set(runs) if before.get(k) != runs.get(k))
+    for key in differ:
+        print(f"differs: {key}")
+    print(f"{len(runs) - len(differ)} of {len(runs)} trajectories are the same")
+    return 1 if differ else 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
