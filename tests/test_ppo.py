@@ -302,7 +302,9 @@ def test_resume_on_a_real_task_restores_the_envs_exactly(tmp_path):
                 state = a.get_state()
         assert run_a[5][4].all()  # both envs' episodes ended at step 6 and were reset
         assert all(torch.equal(x[0], y[0]) for x, y in zip(run_a, run_b))  # fresh same-seed envs agree
-        assert torch.equal(b.set_state(state), run_a[2][0])  # the restored observation
+        # the restored observation, to float32's last bit: set_state recomputes link poses from the joint positions,
+        # which can round differently from the simulated ones (6e-8 with the dominant arm rooted 1.59 m away)
+        assert torch.allclose(b.set_state(state), run_a[2][0], rtol=0.0, atol=1e-6)
         after = [b.step(action) for action in actions[3:]]
         assert [x[4].tolist() for x in after] == [x[4].tolist() for x in run_a[3:]]  # the same episode end
         assert torch.equal(after[2][0], run_a[5][0])  # the next episode's start
