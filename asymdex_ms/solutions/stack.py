@@ -3,8 +3,8 @@
 Planned in P_f (the big cup's frame), where the relative command acts (Eq. 1), so both hands move. The small
 cup's measured axis is turned onto the big cup's, and its measured centre is steered to a point on that axis above
 the rim (rising first near the cup), then down the axis until it rests nested. The small cup hangs from its handle
-in the grip and swings: the steering damps its measured velocity (without damping, 5/10 succeeded: the cup
-circled over the mouth; with it, 10/10).
+in the grip and swings: the steering damps its measured velocity (seeds 0-9: 6/10 without damping, the cup
+circling over the mouth; 9/10 with it).
 """
 import torch
 
