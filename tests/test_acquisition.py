@@ -10,9 +10,7 @@ from asymdex_ms.envs import se3
 from asymdex_ms.envs.relative_control import relative_pose
 from asymdex_ms.grasp import acquisition
 from asymdex_ms.grasp.pregrasp import close_and_lift, load_pregrasps
-
-# (task, the hands that grasp from its table)
-TABLE_TASKS = [("BlockInCup-v1", ("dominant", "facilitating")), ("BottleCap-v1", ("facilitating",))]
+from conftest import TABLE_TASKS
 
 
 def _grasp_env(env_factory, env_id, roles, **kwargs):

@@ -60,15 +60,20 @@ def cup(outer_radius: float, inner_radius: float, height: float, bottom: float, 
 
 
 def build_all() -> dict:
-    """Build (or find in the cache) every procedural object the tasks use: {name: paths}."""
-    from asymdex_ms.envs.tasks.block_in_cup import BlockInCupEnv
-    from asymdex_ms.envs.tasks.block_in_cup_arm import BlockInCupArmEnv
-    from asymdex_ms.envs.tasks.pour import PourEnv
-    from asymdex_ms.envs.tasks.stack import StackEnv
+    """Build (or find in the cache) the procedural objects of every registered task that has them (its
+    ``cup_paths``: one cup, or one per role): {name: paths}."""
+    from mani_skill.utils.registration import REGISTERED_ENVS
 
-    return {
-        "BlockInCup-v1 cup": BlockInCupEnv.cup_paths(),
-        **{f"Stack-v1 {role} cup": paths for role, paths in StackEnv.cup_paths().items()},
-        "BlockInCupArm-v1 cup": BlockInCupArmEnv.cup_paths(),
-        **{f"Pour-v1 {role} cup": paths for role, paths in PourEnv.cup_paths().items()},
-    }
+    from asymdex_ms.cli import asymdex_env_ids
+
+    built = {}
+    for env_id in asymdex_env_ids():
+        task = REGISTERED_ENVS[env_id].cls
+        if not hasattr(task, "cup_paths"):
+            continue
+        paths = task.cup_paths()
+        if set(paths) <= {"dominant", "facilitating"}:
+            built.update({f"{env_id} {role} cup": role_paths for role, role_paths in paths.items()})
+        else:
+            built[f"{env_id} cup"] = paths
+    return built
