@@ -1,8 +1,8 @@
-"""One file per task, each registered with ManiSkill under its env id."""
-from asymdex_ms.envs.tasks.block_in_cup import BlockInCupEnv  # noqa: F401
-from asymdex_ms.envs.tasks.stack import StackEnv  # noqa: F401
-from asymdex_ms.envs.tasks.bottle_cap import BottleCapEnv  # noqa: F401
-from asymdex_ms.envs.tasks.switch import SwitchEnv  # noqa: F401
-from asymdex_ms.envs.tasks.block_in_cup_arm import BlockInCupArmEnv  # noqa: F401
-from asymdex_ms.envs.tasks.pour import PourEnv  # noqa: F401
-from asymdex_ms.envs.tasks.twist_lid import TwistLidEnv  # noqa: F401
+"""One file per task, each registered with ManiSkill under its env id. Every module here is imported (in name
+order), so a new task file registers its env without being listed anywhere; ``common.py`` holds what several
+tasks share."""
+import importlib
+import pkgutil
+
+for _module in pkgutil.iter_modules(__path__):
+    importlib.import_module(f"{__name__}.{_module.name}")
