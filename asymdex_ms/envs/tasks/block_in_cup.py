@@ -54,6 +54,9 @@ class BlockInCupEnv(BimanualEnv):
       each axis), the block was lost on 2 of 3 seeds and now moves < 0.2 mm in the hand.
     - the cup stands upright in the facilitating hand (0.5-0.6 deg after 60 steps, seeds 0-2; it was 18.6 deg:
       ``common.CUP_UPRIGHT_START``).
+    - the tabletop pre-grasp of the block was searched anew for the 4 cm cube: the 5 cm one's closing passed it
+      without touching it (``python -m asymdex_ms.grasp.search --env-id BlockInCup-v1 --role dominant
+      --candidates 60``: 2/2 firm; the acquisition tests pass on seeds 0-3).
 
     **Failure:** the block or the cup falls to the ground (episodes also end at the time limit:
     150 control steps = 2.5 s at 60 Hz, in the range Bi-DexHands uses for its Shadow tasks).
