@@ -76,6 +76,20 @@ def test_the_small_cup_is_nested_and_the_big_one_stays_in_its_grasp():
     assert (held - torch.tensor(u.grasps["facilitating"].object_in_base[:3])).norm() < 0.01
 
 
+def test_the_index_fingertip_presses_the_rocker_and_the_switch_stays_in_its_grasp():
+    """Switch-v1's success is a press of the rocker's raised end by the index finger alone (no other dominant link
+    on the button), under which the facilitating grasp keeps the switch within 1 cm of where it put it."""
+    env, info = _solved("Switch-v1", seed=0)
+    u = env.unwrapped
+    on_button = {link.name: u.scene.get_pairwise_contact_forces(link, u.button).norm(dim=-1)[0] for link in u.dominant.robot.links}
+    base = u.facilitating.base_link.pose
+    held = relative_pose(base.p, base.q, u.switch.pose.p, u.switch.pose.q)[0][0]
+    env.close()
+    assert info["success"][0]
+    assert {name for name, force in on_button.items() if force > 0} == {"ffdistal"}
+    assert (held - torch.tensor(u.grasps["facilitating"].object_in_base[:3])).norm() < 0.01
+
+
 def test_solve_records_successful_demonstrations_that_replay(tmp_path):
     solve.main(solve.Args(env_id="BottleCap-v1", episodes=2, seed=0, record_dir=tmp_path))
     trajectory = tmp_path / "BottleCap-v1.h5"
@@ -91,7 +105,7 @@ def test_solve_records_successful_demonstrations_that_replay(tmp_path):
 
 
 @pytest.mark.parametrize("argv, message", [
-    (["--env-id", "Switch-v1"], "no reference solution for 'Switch-v1'; solved tasks: ['BlockInCup-v1', 'BlockInCupArm-v1', 'BottleCap-v1', 'Stack-v1']"),
+    (["--env-id", "Nope-v1"], f"no reference solution for 'Nope-v1'; solved tasks: {sorted(SOLUTIONS)}"),
     (["--episodes", "0"], "--episodes must be at least 1, got 0"),
     (["--render-video"], "--render-video writes into --record-dir: give one"),
 ])  # fmt: skip
