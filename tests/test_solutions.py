@@ -90,6 +90,30 @@ def test_the_index_fingertip_presses_the_rocker_and_the_switch_stays_in_its_gras
     assert (held - torch.tensor(u.grasps["facilitating"].object_in_base[:3])).norm() < 0.01
 
 
+def test_the_lid_is_turned_by_the_middle_fingertip_alone_not_the_wrist():
+    """TwistLid-v1's 3 pi comes from finger gaiting: over the whole episode the middle fingertip is the only dominant
+    link that touches the lid, and the wrist's relative orientation turns less than 0.1 rad (its cap, 0.02 rad per
+    step, would give 6 rad in the episode)."""
+    env = make("TwistLid-v1")
+    u = env.unwrapped
+    solution = SOLUTIONS["TwistLid-v1"](env)
+    env.reset(seed=0)
+    solution.reset(env)
+    start, touching, fingertip = None, set(), u.dominant.tip_links["mftip"].name
+    while True:
+        _, _, terminated, truncated, info = env.step(solution.act(env))
+        touching |= {link.name for link in u.dominant.robot.links if u.scene.get_pairwise_contact_forces(link, u.lid).norm(dim=-1)[0] > 0}
+        P_f, base = u.jar.pose, u.dominant.base_link.pose
+        q_rel = relative_pose(P_f.p, P_f.q, base.p, base.q)[1]
+        start = q_rel if start is None and solution.phase[0] != 0 else start  # once aligned over the lid
+        if (terminated | truncated).any():
+            break
+    env.close()
+    assert info["success"][0] and info["lid_turned"][0] > 3 * torch.pi
+    assert touching == {fingertip}
+    assert se3.rotation_error(q_rel, start).norm() < 0.1
+
+
 def test_solve_records_successful_demonstrations_that_replay(tmp_path):
     solve.main(solve.Args(env_id="BottleCap-v1", episodes=2, seed=0, record_dir=tmp_path))
     trajectory = tmp_path / "BottleCap-v1.h5"

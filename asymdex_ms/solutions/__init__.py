@@ -9,6 +9,7 @@ from asymdex_ms.solutions.block_in_cup import BlockInCupSolution
 from asymdex_ms.solutions.bottle_cap import BottleCapSolution
 from asymdex_ms.solutions.stack import StackSolution
 from asymdex_ms.solutions.switch import SwitchSolution
+from asymdex_ms.solutions.twist_lid import TwistLidSolution
 
 SOLUTIONS = {
     "BlockInCup-v1": BlockInCupSolution,
@@ -16,4 +17,5 @@ SOLUTIONS = {
     "BottleCap-v1": BottleCapSolution,
     "Stack-v1": StackSolution,
     "Switch-v1": SwitchSolution,
+    "TwistLid-v1": TwistLidSolution,
 }
