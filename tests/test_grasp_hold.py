@@ -92,3 +92,18 @@ def test_grasps_hold_at_rest_in_every_space(env_factory, env_id):
             env.step(torch.zeros(env.action_space.shape))
         for role, p in start.items():
             assert (_in_hand(u, role)[0] - p).norm() < 0.01, (space, role)  # the drift test's bound
+
+
+def test_a_missing_grasp_file_is_an_error_that_names_the_command_and_the_command_makes_it(tmp_path, monkeypatch):
+    """Without its stored grasps a task's objects would start in open hands and fall: making the env fails and
+    says how to make them; that command (``grasps.synthesize``) then writes the file, and the env builds."""
+    import gymnasium as gym
+
+    from asymdex_ms.envs import grasps
+
+    monkeypatch.setattr(grasps, "GRASP_DIR", tmp_path)
+    with pytest.raises(FileNotFoundError, match="make them with `python -m asymdex_ms.envs.grasps --env-id BottleCap-v1`"):
+        gym.make("BottleCap-v1", num_envs=1)
+    written = grasps.synthesize("BottleCap-v1")
+    assert written == tmp_path / "bottle_cap.json"
+    gym.make("BottleCap-v1", num_envs=1).close()

@@ -47,6 +47,11 @@ class ArmBimanualEnv(BimanualEnv):
         name = super().grasp_name
         return name if self.facilitating_hand == "ability" else f"{name}_{self.facilitating_hand}"
 
+    @property
+    def grasp_command(self) -> str:
+        command = super().grasp_command
+        return command if self.facilitating_hand == "ability" else f"{command} --facilitating-hand {self.facilitating_hand}"
+
 
 def standing_on_palm(facilitating_hand: str, height: float, finger_curl=0.9, thumb_flex=0.8, offset_y=0.0) -> GraspSeed:
     """The facilitating hand's grasp of an object (a cup, a jar) of this height standing on its palm, upright at

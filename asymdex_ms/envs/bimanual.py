@@ -40,6 +40,7 @@ from mani_skill.envs.sapien_env import BaseEnv
 from mani_skill.sensors.camera import CameraConfig
 from mani_skill.utils import common, sapien_utils
 from mani_skill.utils.building.ground import build_ground
+from mani_skill.utils.registration import REGISTERED_ENVS
 from mani_skill.utils.structs.link import Link
 from mani_skill.utils.structs.pose import Pose
 from mani_skill.utils.structs.types import GPUMemoryConfig, SimConfig
@@ -177,6 +178,12 @@ class BimanualEnv(GraspPhase, BaseEnv):
         """The name of this task's stored grasps (``tasks/grasps/<grasp_name>.json``)."""
         return type(self).__module__.rsplit(".", 1)[-1]
 
+    @property
+    def grasp_command(self) -> str:
+        """The command that makes this task's stored grasps."""
+        env_id = next((env_id for env_id, spec in REGISTERED_ENVS.items() if spec.cls is type(self)), "<its env id>")
+        return f"python -m asymdex_ms.envs.grasps --env-id {env_id}"
+
     # ------------------------------------------------------------------ loading
     def _load_agent(self, options: dict):
         super()._load_agent(options, list(self.robot_poses))
@@ -199,7 +206,7 @@ class BimanualEnv(GraspPhase, BaseEnv):
     def _load_scene(self, options: dict):
         self.ground = build_ground(self.scene)
         self._allocate_targets()
-        self.grasps = load_grasps(self.grasp_name, self.grasp_seeds, self._open_qpos)
+        self.grasps = load_grasps(self.grasp_name, self.grasp_seeds, self._open_qpos, self.grasp_command)
         if self.start == "table":
             self._load_table()
         self._load_objects(options)

@@ -11,12 +11,11 @@ task with ``facilitating_hand="allegro"``). Regenerate with
 ``python -m asymdex_ms.envs.grasps --env-id BlockInCup-v1`` after changing a hand or an object.
 """
 import json
+from contextlib import contextmanager
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
 import torch
-
-from mani_skill import logger
 
 GRASP_DIR = Path(__file__).parent / "tasks" / "grasps"
 
@@ -50,13 +49,28 @@ def from_seed(seed: GraspSeed, open_qpos: dict) -> Grasp:
     return Grasp(dict(open_qpos), dict(seed.close), list(seed.object_in_base))
 
 
-def load_grasps(name: str, seeds: dict, open_qpos: dict) -> dict:
-    """role -> Grasp from the stored file; the raw seeds (open hand) if it does not exist yet."""
+_making = False  # True while ``synthesize`` builds the env whose grasps it is about to make
+
+
+@contextmanager
+def _making_grasps():
+    global _making
+    _making, before = True, _making
+    try:
+        yield
+    finally:
+        _making = before
+
+
+def load_grasps(name: str, seeds: dict, open_qpos: dict, command: str) -> dict:
+    """role -> Grasp from the stored file. Without the file the objects would start in open hands and fall, so
+    that is an error naming ``command``, the one that makes it; only ``synthesize`` starts from the raw seeds."""
     path = grasp_file(name)
-    if not path.exists():
-        logger.warning(f"No stored grasps at {path}; starting from the open-hand seeds (run asymdex_ms.envs.grasps)")
-        return {role: from_seed(seed, open_qpos[role]) for role, seed in seeds.items()}
-    return {role: Grasp(**g) for role, g in json.loads(path.read_text()).items()}
+    if path.exists():
+        return {role: Grasp(**g) for role, g in json.loads(path.read_text()).items()}
+    if not _making:
+        raise FileNotFoundError(f"no stored start grasps at {path}: make them with `{command}`")
+    return {role: from_seed(seed, open_qpos[role]) for role, seed in seeds.items()}
 
 
 def synthesize(
@@ -71,7 +85,8 @@ def synthesize(
 
     hand = {} if facilitating_hand is None else dict(facilitating_hand=facilitating_hand)
     no_randomization = dict(observation_noise=False, action_noise=False, randomize_friction=False)
-    env = gym.make(env_id, space="sym", num_envs=1, sim_backend="cpu", **hand, **no_randomization)
+    with _making_grasps():
+        env = gym.make(env_id, space="sym", num_envs=1, sim_backend="cpu", **hand, **no_randomization)
     env.reset(seed=0)
     u = env.unwrapped
     for role in u.hand_starts:  # grasps are made with the hands at their nominal poses

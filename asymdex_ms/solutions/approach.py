@@ -1,4 +1,5 @@
-"""What the cup tasks' solutions share: an object's place in P_f, and steering it to a point above a cup's mouth."""
+"""What the solutions share: a point's place in P_f, the flat action that steers there, and (for the cup tasks)
+steering an object to a point above a cup's mouth."""
 import torch
 
 from asymdex_ms.envs import se3
@@ -18,3 +19,16 @@ def rising_first(error: torch.Tensor) -> torch.Tensor:
     cup and the facilitating hand."""
     rising = (error[:, 2] > LEVEL) & (error[:, :2].norm(dim=-1) < CLEAR)
     return torch.cat([torch.where(rising[:, None], 0.0, error[:, :2]), error[:, 2:]], dim=-1)
+
+
+def finger_action(u, goal: torch.Tensor) -> torch.Tensor:
+    """The dominant finger action (N, k) that moves the finger targets towards ``goal`` (rad), one step's reach."""
+    return (goal - u.finger_targets("dominant")) / u.finger_action_scale
+
+
+def asymdex_action(u, fingers: torch.Tensor, move: torch.Tensor, turn: torch.Tensor) -> torch.Tensor:
+    """The flat action of the asymdex space: the finger action (N, k), then the relative base command, a move (m)
+    and a turn (rad, a rotation vector) of the dominant base in P_f; each part clipped to what one step allows."""
+    return torch.cat([
+        fingers.clamp(-1, 1), (move / u.base_position_scale).clamp(-1, 1), (turn / u.base_rotation_scale).clamp(-1, 1),
+    ], dim=-1)  # fmt: skip

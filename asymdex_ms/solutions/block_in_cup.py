@@ -10,7 +10,7 @@ import torch
 
 from asymdex_ms.envs import se3
 from asymdex_ms.envs.relative_control import relative_pose
-from asymdex_ms.solutions.approach import in_frame, rising_first
+from asymdex_ms.solutions.approach import asymdex_action, in_frame, rising_first
 
 CARRY, RELEASE = range(2)
 DROP_HEIGHT = 0.145  # m from the cup's centre up to the block's centre when it is let go (the rim is at 0.045)
@@ -36,7 +36,5 @@ class BlockInCupSolution:
         self.phase = torch.where((self.phase == CARRY) & (error.norm(dim=-1) < 0.004), RELEASE, self.phase)
         opening = (-u.finger_targets("dominant") / u.finger_action_scale).clamp(-OPEN_RATE, OPEN_RATE)
         fingers = torch.where((self.phase == RELEASE)[:, None], opening, 0.0)
-        move = (GAIN * error / u.base_position_scale).clamp(-1, 1)
         q_rel = relative_pose(P_f.p, P_f.q, base.p, base.q)[1]
-        turn = (se3.rotation_error(self.q_hold, q_rel) / u.base_rotation_scale).clamp(-1, 1)
-        return torch.cat([fingers, move, turn], dim=-1)
+        return asymdex_action(u, fingers, GAIN * error, se3.rotation_error(self.q_hold, q_rel))

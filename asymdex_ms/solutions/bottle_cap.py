@@ -11,6 +11,7 @@ import torch
 
 from asymdex_ms.envs import se3
 from asymdex_ms.envs.relative_control import relative_pose
+from asymdex_ms.solutions.approach import asymdex_action, finger_action
 
 ALIGN, INSERT, SQUEEZE, PULL = range(4)
 # between the index and middle distal phalanges with the fingers straight, in the dominant base frame (m)
@@ -52,11 +53,9 @@ class BottleCapSolution:
         p_rel, q_rel = relative_pose(P_f.p, P_f.q, base.p, base.q)
         position_error = self.goals[self.phase] - se3.quaternion_apply(self.q_grip, self.grip.expand_as(p_rel)) - p_rel
         rotation_error = se3.rotation_error(self.q_grip, q_rel)
-        fingers = (self.fingers[self.phase] - u.finger_targets("dominant")) / u.finger_action_scale
-        move = (position_error / u.base_position_scale).clamp(-1, 1)
-        turn = (rotation_error / u.base_rotation_scale).clamp(-1, 1)
+        fingers = finger_action(u, self.fingers[self.phase])
         self._advance(position_error.norm(dim=-1), rotation_error.norm(dim=-1))
-        return torch.cat([fingers.clamp(-1, 1), move, turn], dim=-1)
+        return asymdex_action(u, fingers, position_error, rotation_error)
 
     def _advance(self, position_error, rotation_error):
         """Next phase: aligned (1 cm, 0.05 rad; at most 50 steps), inserted (4 mm; at most 15), squeezed (6 steps)."""

@@ -9,7 +9,7 @@ circling over the mouth; 9/10 with it).
 import torch
 
 from asymdex_ms.envs import se3
-from asymdex_ms.solutions.approach import in_frame, rising_first
+from asymdex_ms.solutions.approach import asymdex_action, in_frame, rising_first
 
 CARRY, LOWER = range(2)
 # the small cup's centre in P_f: over the mouth (its bottom 3 cm above the rim), then 1 cm below where it rests
@@ -44,6 +44,4 @@ class StackSolution:
         aligned = (error.norm(dim=-1) < ALIGNED[0]) & (angle < ALIGNED[1])
         self.phase = torch.where((self.phase == CARRY) & aligned, LOWER, self.phase)
         fingers = torch.zeros(u.num_envs, env.action_space.shape[-1] - 6, device=u.device)
-        move = ((GAIN * error - DAMPING * velocity) / u.base_position_scale).clamp(-1, 1)
-        turn = (TURN_GAIN * turn_error / u.base_rotation_scale).clamp(-1, 1)
-        return torch.cat([fingers, move, turn], dim=-1)
+        return asymdex_action(u, fingers, GAIN * error - DAMPING * velocity, TURN_GAIN * turn_error)

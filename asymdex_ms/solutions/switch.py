@@ -11,7 +11,7 @@ import torch
 
 from asymdex_ms.envs import se3
 from asymdex_ms.envs.relative_control import relative_pose
-from asymdex_ms.solutions.approach import in_frame
+from asymdex_ms.solutions.approach import asymdex_action, finger_action, in_frame
 
 STANDOFF, PRESS = range(2)
 POINTING = dict(FFJ2=1.57)  # the index finger bent at its knuckle; the other fingers straight
@@ -57,10 +57,7 @@ class SwitchSolution:
         position_error = tip_goal - se3.quaternion_apply(self.q_goal, tip_in_base) - p_rel
         rotation_error = se3.rotation_error(self.q_goal, q_rel)
         self._advance(position_error.norm(dim=-1), rotation_error.norm(dim=-1))
-        fingers = (self.fingers - u.finger_targets("dominant")) / u.finger_action_scale
-        move = (POSITION_GAIN * position_error / u.base_position_scale).clamp(-1, 1)
-        turn = (TURN_GAIN * rotation_error / u.base_rotation_scale).clamp(-1, 1)
-        return torch.cat([fingers.clamp(-1, 1), move, turn], dim=-1)
+        return asymdex_action(u, finger_action(u, self.fingers), POSITION_GAIN * position_error, TURN_GAIN * rotation_error)
 
     def _advance(self, position_error, rotation_error):
         """Press once the fingertip stands in front of the raised end (5 mm, 0.05 rad; at most 60 steps)."""

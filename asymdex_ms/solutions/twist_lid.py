@@ -13,7 +13,7 @@ import torch
 
 from asymdex_ms.envs import se3
 from asymdex_ms.envs.relative_control import relative_pose
-from asymdex_ms.solutions.approach import in_frame
+from asymdex_ms.solutions.approach import asymdex_action, finger_action, in_frame
 
 ALIGN, RETURN, PRESS, SWEEP, LIFT = range(5)
 STROKE_STEPS = (0, 9, 4, 11, 4)  # steps in each phase of a stroke (ALIGN ends when aligned)
@@ -73,10 +73,8 @@ class TwistLidSolution:
         position_error = goal - p_rel
         rotation_error = se3.rotation_error(self.q_goal, q_rel)
         self._advance(aligning, aligned_base, position_error.norm(dim=-1), rotation_error.norm(dim=-1))
-        fingers = (self.fingers[self.phase] - u.finger_targets("dominant")) / u.finger_action_scale
-        move = (POSITION_GAIN * position_error / u.base_position_scale).clamp(-1, 1)
-        turn = (TURN_GAIN * rotation_error / u.base_rotation_scale).clamp(-1, 1)
-        return torch.cat([fingers.clamp(-1, 1), move, turn], dim=-1)
+        fingers = finger_action(u, self.fingers[self.phase])
+        return asymdex_action(u, fingers, POSITION_GAIN * position_error, TURN_GAIN * rotation_error)
 
     def _advance(self, aligning, aligned_base, position_error, rotation_error):
         """Strokes start once aligned (5 mm, 0.05 rad; at most 120 steps), the base then held where the pressed
