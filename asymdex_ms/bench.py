@@ -8,6 +8,7 @@ targets (both hands' ``track_base``: the arms' IK, the Shadow hands' wrist solve
 an episode ended are followed by a reset, which is not timed. ``--busy N`` times each space again with N
 busy-loop processes running beside it, and reports that speed and its ratio to the idle one.
 """
+
 import contextlib
 import json
 import multiprocessing
@@ -98,8 +99,13 @@ def bench_space(env_id: str, space: str, steps: int, seed: int, busy: int = 0) -
     generator = torch.Generator().manual_seed(seed)
     env.step(torch.zeros(env.action_space.shape))  # warm-up
     steps_per_s, shares = _time_steps(env, timers, steps, generator)
-    row = dict(env_id=env_id, space=space, steps_per_s=steps_per_s, physx_share=shares["physics"],
-               base_tracking_share=shares["base_tracking"])  # fmt: skip
+    row = dict(
+        env_id=env_id,
+        space=space,
+        steps_per_s=steps_per_s,
+        physx_share=shares["physics"],
+        base_tracking_share=shares["base_tracking"],
+    )
     if busy:
         with busy_processes(busy):
             time.sleep(0.5)  # let them start
@@ -132,7 +138,9 @@ def main(args: Args) -> list:
 
 
 def cli_main(argv=None):
-    return cli.run(main, Args, prog="python -m asymdex_ms.bench", description=f"{__doc__}\n{cli.env_ids_help()}", argv=argv)
+    return cli.run(
+        main, Args, prog="python -m asymdex_ms.bench", description=f"{__doc__}\n{cli.env_ids_help()}", argv=argv
+    )
 
 
 if __name__ == "__main__":

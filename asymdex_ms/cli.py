@@ -3,6 +3,7 @@ line on stderr and exit status 2 (a traceback is for bugs; ``ASYMDEX_MS_TRACEBAC
 stopped by SIGINT or SIGTERM exiting 130 or 143, as a shell reports them, so that a script or a cluster scheduler
 can tell it from a finished one.
 """
+
 import contextlib
 import importlib
 import os
@@ -115,7 +116,10 @@ def check_env_id(env_id: str):
         except ImportError as error:
             raise UserError(f"env id {env_id!r}: cannot import {module!r} ({error})") from None
     if name not in gym.registry:
-        raise UserError(f"unknown env id {env_id!r}; the AsymDex envs are {asymdex_env_ids()} (any registered gymnasium id works too)")
+        raise UserError(
+            f"unknown env id {env_id!r}; the AsymDex envs are {asymdex_env_ids()}"
+            " (any registered gymnasium id works too)"
+        )
 
 
 def env_ids_help() -> str:

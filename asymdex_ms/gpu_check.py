@@ -1,4 +1,5 @@
-"""The GPU-sim check: ``python -m asymdex_ms.gpu_check [--dry-run]`` (``scripts/gpu_check.sh`` runs it on a GPU machine).
+"""The GPU-sim check: ``python -m asymdex_ms.gpu_check [--dry-run]`` (``scripts/gpu_check.sh`` runs it on a GPU
+machine).
 
 For every task, on ManiSkill's GPU sim (``physx_cuda``):
 - 1024 envs stepped for 300 steps, random actions in half the envs and bang-bang (+-1) in the other half, with
@@ -12,6 +13,7 @@ then ``python -m asymdex_ms.ppo`` on BlockInCup-v1 with its GPU defaults for ~60
 Everything goes to ``gpu_check.json`` (and the log to stdout). ``--dry-run`` runs the same code on the CPU sim with
 one env and a few steps, to check the plumbing where there is no GPU (the tests do).
 """
+
 import csv
 import json
 import signal
@@ -122,11 +124,15 @@ def stress(env_id: str, sizes: Sizes, seed: int = 0) -> dict:
     partial = float((u.get_obs()[half] - obs[half]).abs().max())
     env.close()
     return dict(
-        envs=sizes.envs, steps=sizes.steps, nonfinite=nonfinite, resets=resets,
+        envs=sizes.envs,
+        steps=sizes.steps,
+        nonfinite=nonfinite,
+        resets=resets,
         max_object_move_after_reset_m=max(r["max_object_move_m"] for r in resets),
         fell_after_reset=sum(r["fell"] for r in resets),
-        state_round_trip_max_obs_error=round_trip, partial_state_round_trip_max_obs_error=partial,
-    )  # fmt: skip
+        state_round_trip_max_obs_error=round_trip,
+        partial_state_round_trip_max_obs_error=partial,
+    )
 
 
 def _rows_of(state, idx):
@@ -191,7 +197,17 @@ def ppo_run(sizes: Sizes, seconds: float) -> dict:
     """``python -m asymdex_ms.ppo`` on BlockInCup-v1 with its GPU defaults, stopped by SIGTERM ``seconds`` after its
     first update (the dry run trains a few CPU updates to the end)."""
     with tempfile.TemporaryDirectory() as runs:
-        cmd = [sys.executable, "-m", "asymdex_ms.ppo", "--env-id", "BlockInCup-v1", "--runs-dir", runs, "--exp-name", "gpu"]
+        cmd = [
+            sys.executable,
+            "-m",
+            "asymdex_ms.ppo",
+            "--env-id",
+            "BlockInCup-v1",
+            "--runs-dir",
+            runs,
+            "--exp-name",
+            "gpu",
+        ]
         if sizes.backend == "physx_cpu":
             cmd += ["--sim-backend", "cpu", "--num-envs", "1", "--num-steps", "8", "--total-timesteps", "24"]
         else:
@@ -208,11 +224,14 @@ def ppo_run(sizes: Sizes, seconds: float) -> dict:
         rows = list(csv.DictReader(open(progress))) if progress.exists() else []
     per_update = [float(r["steps_per_s"]) for r in rows]
     return dict(
-        command=" ".join(cmd[1:]), exit_status=proc.returncode, updates=len(rows),
+        command=" ".join(cmd[1:]),
+        exit_status=proc.returncode,
+        updates=len(rows),
         env_steps=int(rows[-1]["global_step"]) if rows else 0,
         env_steps_per_s=len(per_update) / sum(1 / s for s in per_update) if per_update else 0.0,
-        last_return=rows[-1]["return"] if rows else None, log_tail=out[-2000:],
-    )  # fmt: skip
+        last_return=rows[-1]["return"] if rows else None,
+        log_tail=out[-2000:],
+    )
 
 
 def main(args: Args) -> dict:
@@ -226,23 +245,32 @@ def main(args: Args) -> dict:
     cli.check_writable(args.out)
     started = time.perf_counter()
     result = dict(
-        dry_run=args.dry_run, sizes=sizes.__dict__, torch=torch.__version__,
-        device=torch.cuda.get_device_name(0) if torch.cuda.is_available() else "cpu", tasks={},
-    )  # fmt: skip
+        dry_run=args.dry_run,
+        sizes=sizes.__dict__,
+        torch=torch.__version__,
+        device=torch.cuda.get_device_name(0) if torch.cuda.is_available() else "cpu",
+        tasks={},
+    )
     for env_id in tasks:
         print(f"[gpu_check] {env_id}: {sizes.envs} envs on {sizes.backend}", flush=True)
         row = dict(stress(env_id, sizes), drift=drift(env_id, sizes))
         row["speed"] = [speed(env_id, n, sizes.backend, sizes.speed_steps) for n in sizes.speed_envs]
         result["tasks"][env_id] = row
-        print(f"[gpu_check] {env_id}: nonfinite {row['nonfinite']}, fell after reset {row['fell_after_reset']}, "
-              f"round trip {row['state_round_trip_max_obs_error']:.2e}, drift after 20 steps "
-              f"{row['drift']['max_obs_difference_per_step'][-1]:.2e}, steps/s "
-              + ", ".join(f"{s['envs']}: {s['env_steps_per_s']:.0f} (PhysX {s['physx_share']:.2f})" for s in row["speed"]),
-              flush=True)  # fmt: skip
+        print(
+            f"[gpu_check] {env_id}: nonfinite {row['nonfinite']}, fell after reset {row['fell_after_reset']}, "
+            f"round trip {row['state_round_trip_max_obs_error']:.2e}, drift after 20 steps "
+            f"{row['drift']['max_obs_difference_per_step'][-1]:.2e}, steps/s "
+            + ", ".join(
+                f"{s['envs']}: {s['env_steps_per_s']:.0f} (PhysX {s['physx_share']:.2f})" for s in row["speed"]
+            ),
+            flush=True,
+        )
         args.out.write_text(json.dumps(result, indent=1))  # what is done so far survives a time-out
     result["ppo"] = ppo_run(sizes, args.ppo_seconds)
-    print(f"[gpu_check] PPO: {result['ppo']['env_steps']} env steps, {result['ppo']['env_steps_per_s']:.0f} env steps/s",
-          flush=True)  # fmt: skip
+    print(
+        f"[gpu_check] PPO: {result['ppo']['env_steps']} env steps, {result['ppo']['env_steps_per_s']:.0f} env steps/s",
+        flush=True,
+    )
     result["seconds"] = time.perf_counter() - started
     args.out.write_text(json.dumps(result, indent=1))
     print(f"[gpu_check] wrote {args.out} in {result['seconds']:.0f} s")

@@ -18,6 +18,7 @@ SIGTERM; never after an error, so a failed update cannot overwrite the last good
     python -m asymdex_ms.ppo --resume runs/BlockInCup-v1__asymdex__1    # continue a run
     python -m asymdex_ms.ppo --evaluate --checkpoint runs/.../checkpoints/latest.pt
 """
+
 import ast
 import csv
 import fcntl
@@ -167,8 +168,9 @@ def _value(text):
 
 def make_env_kwargs(args: Args) -> dict:
     """gym.make kwargs for a run: space/alpha only for AsymDex envs, so the trainer works for any env id."""
-    from asymdex_ms.envs.bimanual import BimanualEnv
     from mani_skill.utils.registration import REGISTERED_ENVS
+
+    from asymdex_ms.envs.bimanual import BimanualEnv
 
     kwargs = {name: _value(value) for name, value in args.env_kwargs.items()}
     spec = REGISTERED_ENVS.get(args.env_id)
@@ -309,7 +311,9 @@ def evaluate(args: Args, agent: Agent, episodes: int, video_path: Optional[str] 
         done, episode_return, success = False, 0.0, False
         while not done:
             with torch.no_grad():
-                action = agent.act(torch.as_tensor(np.asarray(obs), dtype=torch.float32).view(1, -1), deterministic=True)
+                action = agent.act(
+                    torch.as_tensor(np.asarray(obs), dtype=torch.float32).view(1, -1), deterministic=True
+                )
             obs, reward, terminated, truncated, info = env.step(action if maniskill else action[0].numpy())
             episode_return += float(np.asarray(reward).sum())
             success |= bool(np.asarray(info.get("success", False)).any())
@@ -354,8 +358,10 @@ class RunLock:
             self.file.seek(0)
             holder = self.file.read().strip() or "?"
             self.file.close()
-            raise UserError(f"{run_dir} is in use by another trainer (pid {holder}); wait for it to stop, or pick "
-                            "another --exp-name") from None  # fmt: skip
+            raise UserError(
+                f"{run_dir} is in use by another trainer (pid {holder}); wait for it to stop, or pick "
+                "another --exp-name"
+            ) from None
         self.file.seek(0)
         self.file.truncate()
         self.file.write(str(os.getpid()))
@@ -370,15 +376,28 @@ class Logs:
     """progress.csv and TensorBoard. A fresh run starts them anew; a resumed run drops what was logged after its
     checkpoint (updates lost to a kill), so no update appears twice."""
 
-    fields = ["global_step", "update", "return", "success_once", "episode_length", "episodes", "kl", "lr",
-              "policy_loss", "value_loss", "steps_per_s"]  # fmt: skip
+    fields = [
+        "global_step",
+        "update",
+        "return",
+        "success_once",
+        "episode_length",
+        "episodes",
+        "kl",
+        "lr",
+        "policy_loss",
+        "value_loss",
+        "steps_per_s",
+    ]
 
     def __init__(self, run_dir: Path, update: int, global_step: int):
         path = run_dir / "progress.csv"
         kept = []
         if update > 0 and path.exists():
             with open(path, newline="") as f:  # a row cut short by a kill has no number in "update"
-                kept = [r for r in csv.DictReader(f) if (r.get("update") or "").isdigit() and int(r["update"]) <= update]
+                kept = [
+                    r for r in csv.DictReader(f) if (r.get("update") or "").isdigit() and int(r["update"]) <= update
+                ]
         else:
             for stale in run_dir.glob("events.out.tfevents.*"):  # a run dir with no checkpoint holds no run
                 stale.unlink()
@@ -419,12 +438,16 @@ def train(args: Args) -> Path:
     batch_size = args.num_envs * args.num_steps
     num_updates = args.total_timesteps // batch_size
     if num_updates < 1:
-        raise UserError(f"--total-timesteps {args.total_timesteps} is less than one batch ({args.num_envs} envs x "
-                        f"{args.num_steps} steps = {batch_size})")  # fmt: skip
+        raise UserError(
+            f"--total-timesteps {args.total_timesteps} is less than one batch ({args.num_envs} envs x "
+            f"{args.num_steps} steps = {batch_size})"
+        )
     if not args.resume:
         run_dir = Path(args.runs_dir) / args.exp_name
         if (run_dir / "checkpoints" / "latest.pt").exists():
-            raise UserError(f"{run_dir} already holds a run: continue it with --resume {run_dir}, or pick another --exp-name")
+            raise UserError(
+                f"{run_dir} already holds a run: continue it with --resume {run_dir}, or pick another --exp-name"
+            )
         cli.check_can_make_dir(run_dir)
 
     random.seed(args.seed)
@@ -491,16 +514,23 @@ def _train(args: Args, envs: Envs, run_dir: Path, resume_state, batch_size: int,
     def checkpoint(with_env_state: bool, periodic: bool = False):
         atomic_save(
             dict(
-                agent=agent.state_dict(), optimizer=optimizer.state_dict(), lr=lr, update=update,
+                agent=agent.state_dict(),
+                optimizer=optimizer.state_dict(),
+                lr=lr,
+                update=update,
                 # the steps of the completed updates: an interrupt can come mid-rollout, after some steps
-                global_step=update * batch_size, torch_rng=torch.get_rng_state(), numpy_rng=np.random.get_state(),
+                global_step=update * batch_size,
+                torch_rng=torch.get_rng_state(),
+                numpy_rng=np.random.get_state(),
                 cuda_rng=torch.cuda.get_rng_state_all() if torch.cuda.is_available() else None,
                 env_state=envs.get_state() if with_env_state else None,
-                episode_stats=(ep_return, ep_length, ep_success), config=asdict(args),
-                obs_dim=envs.obs_dim, act_dim=envs.act_dim,
+                episode_stats=(ep_return, ep_length, ep_success),
+                config=asdict(args),
+                obs_dim=envs.obs_dim,
+                act_dim=envs.act_dim,
             ),
             checkpoints / "latest.pt",
-        )  # fmt: skip
+        )
         if periodic and args.keep_checkpoints > 0:
             copy = checkpoints / f"update_{update:06d}.pt"
             shutil.copyfile(checkpoints / "latest.pt", copy.with_suffix(".pt.tmp"))
@@ -568,9 +598,12 @@ def _train(args: Args, envs: Envs, run_dir: Path, resume_state, batch_size: int,
                     b_rewards, b_values, b_terminated, b_ended, b_next_values, args.gamma, args.gae_lambda
                 )
                 flat = dict(
-                    obs=b_obs.view(-1, envs.obs_dim), actions=b_actions.view(-1, envs.act_dim),
-                    logprobs=b_logprobs.view(-1), advantages=advantages.view(-1), returns=returns.view(-1),
-                )  # fmt: skip
+                    obs=b_obs.view(-1, envs.obs_dim),
+                    actions=b_actions.view(-1, envs.act_dim),
+                    logprobs=b_logprobs.view(-1),
+                    advantages=advantages.view(-1),
+                    returns=returns.view(-1),
+                )
                 # ---- clipped update, learning rate adapted per minibatch to the measured KL
                 kls = []
                 for _ in range(args.update_epochs):
@@ -583,7 +616,9 @@ def _train(args: Args, envs: Envs, run_dir: Path, resume_state, batch_size: int,
                             kl = ((ratio - 1) - logratio).mean().item()
                         adv = flat["advantages"][mb]
                         adv = (adv - adv.mean()) / (adv.std() + 1e-8) if len(mb) > 1 else adv
-                        policy_loss = torch.max(-adv * ratio, -adv * ratio.clamp(1 - args.clip_coef, 1 + args.clip_coef)).mean()
+                        policy_loss = torch.max(
+                            -adv * ratio, -adv * ratio.clamp(1 - args.clip_coef, 1 + args.clip_coef)
+                        ).mean()
                         value_loss = 0.5 * ((agent.value(flat["obs"][mb]) - flat["returns"][mb]) ** 2).mean()
                         entropy = dist.entropy().sum(-1).mean()
                         loss = policy_loss + args.vf_coef * value_loss - args.ent_coef * entropy
@@ -607,12 +642,23 @@ def _train(args: Args, envs: Envs, run_dir: Path, resume_state, batch_size: int,
                 update += 1
                 # ---- logging
                 row = dict(
-                    global_step=global_step, update=update, kl=float(np.mean(kls)), lr=lr,
-                    policy_loss=policy_loss.item(), value_loss=value_loss.item(),
-                    steps_per_s=batch_size / (time.perf_counter() - start), episodes=len(finished["ret"]),
-                    **{k: float(np.mean(v)) if v else "" for k, v in
-                       (("return", finished["ret"]), ("success_once", finished["success"]), ("episode_length", finished["length"]))},
-                )  # fmt: skip
+                    global_step=global_step,
+                    update=update,
+                    kl=float(np.mean(kls)),
+                    lr=lr,
+                    policy_loss=policy_loss.item(),
+                    value_loss=value_loss.item(),
+                    steps_per_s=batch_size / (time.perf_counter() - start),
+                    episodes=len(finished["ret"]),
+                    **{
+                        k: float(np.mean(v)) if v else ""
+                        for k, v in (
+                            ("return", finished["ret"]),
+                            ("success_once", finished["success"]),
+                            ("episode_length", finished["length"]),
+                        )
+                    },
+                )
                 logs.write(row, batch_size / rollout_time)
                 progress.set_postfix(sps=int(row["steps_per_s"]), ret=row["return"], success=row["success_once"])
                 progress.update(batch_size)
@@ -659,13 +705,16 @@ def main(args: Args):
     result = evaluate(run_args, agent, args.num_eval_episodes, video)
     print(
         f"success rate {result['success_rate']:.3f} +- {result['success_rate_se']:.3f} (SE) over "
-        f"{result['episodes']} episodes, mean return {result['mean_return']:.2f}" + (f"; video: {video}" if video else "")
+        f"{result['episodes']} episodes, mean return {result['mean_return']:.2f}"
+        + (f"; video: {video}" if video else "")
     )
     return result
 
 
 def cli_main(argv=None):
-    return cli.run(main, Args, prog="python -m asymdex_ms.ppo", description=f"{__doc__}\n{cli.env_ids_help()}", argv=argv)
+    return cli.run(
+        main, Args, prog="python -m asymdex_ms.ppo", description=f"{__doc__}\n{cli.env_ids_help()}", argv=argv
+    )
 
 
 if __name__ == "__main__":

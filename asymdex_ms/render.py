@@ -4,6 +4,7 @@ Renders the env's human render camera (SAPIEN off-screen; on a CPU-only machine 
 lavapipe Vulkan driver) while it is stepped, and writes an mp4 with imageio/ffmpeg. Actions are
 uniform random, scaled by ``--action-scale`` (0: zero actions, the hands hold still).
 """
+
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Literal, Optional
@@ -63,7 +64,9 @@ def main(args: Args):
 
 
 def cli_main(argv=None):
-    return cli.run(main, Args, prog="python -m asymdex_ms.render", description=f"{__doc__}\n{cli.env_ids_help()}", argv=argv)
+    return cli.run(
+        main, Args, prog="python -m asymdex_ms.render", description=f"{__doc__}\n{cli.env_ids_help()}", argv=argv
+    )
 
 
 if __name__ == "__main__":

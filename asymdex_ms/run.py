@@ -6,6 +6,7 @@ then runs the named module as ``__main__`` with the remaining arguments, e.g.
     python -m asymdex_ms.run mani_skill.examples.demo_random_action -e BlockInCup-v1
     python -m asymdex_ms.run mani_skill.examples.benchmarking.gpu_sim -e BlockInCup-v1 --cpu-sim -n 1 -c pd_joint_pos
 """
+
 import runpy
 import sys
 

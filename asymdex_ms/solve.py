@@ -7,6 +7,7 @@ With ``--record-dir`` the successful episodes are written as ManiSkill trajector
 (``python -m asymdex_ms.run mani_skill.trajectory.replay_trajectory --traj-path DIR/<env id>.h5 ...``);
 ``--render-video`` also writes an mp4 per saved episode.
 """
+
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Optional
@@ -44,16 +45,27 @@ def main(args: Args) -> dict:
         raise cli.UserError("--render-video writes into --record-dir: give one")
     if args.record_dir is not None:
         cli.check_can_make_dir(args.record_dir)
-    env = gym.make(args.env_id, num_envs=1, space="asymdex", sim_backend="cpu", obs_mode="state",
-                   render_mode="rgb_array" if args.render_video else None)  # fmt: skip
+    env = gym.make(
+        args.env_id,
+        num_envs=1,
+        space="asymdex",
+        sim_backend="cpu",
+        obs_mode="state",
+        render_mode="rgb_array" if args.render_video else None,
+    )
     if args.record_dir is not None:
         from mani_skill.utils.wrappers.record import RecordEpisode
 
         Path(args.record_dir).mkdir(parents=True, exist_ok=True)
         env = RecordEpisode(
-            env, str(args.record_dir), trajectory_name=args.env_id, save_video=args.render_video,
-            save_on_reset=False, source_type="scripted", source_desc=f"asymdex_ms.solutions ({args.env_id})",
-        )  # fmt: skip
+            env,
+            str(args.record_dir),
+            trajectory_name=args.env_id,
+            save_video=args.render_video,
+            save_on_reset=False,
+            source_type="scripted",
+            source_desc=f"asymdex_ms.solutions ({args.env_id})",
+        )
     solution = SOLUTIONS[args.env_id](env)
     steps_to_success = []
     for i in range(args.episodes):
@@ -70,7 +82,9 @@ def main(args: Args) -> dict:
             env.flush_trajectory(save=success or args.save_failed)
             if args.render_video:
                 env.flush_video(save=success or args.save_failed)
-        print(f"episode {i} (seed {args.seed + i}): {'success' if success else 'failure'} after {steps} steps", flush=True)
+        print(
+            f"episode {i} (seed {args.seed + i}): {'success' if success else 'failure'} after {steps} steps", flush=True
+        )
     env.close()
     wins = len(steps_to_success)
     if wins:

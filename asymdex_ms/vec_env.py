@@ -9,6 +9,7 @@ original; within the episode the continuation drifts slightly, since PhysX warm-
 that no state holds. CPU workers seed their global RNGs from the run seed and their index (ManiSkill's unseeded
 auto-resets draw from torch's), so two fresh runs with the same seed are the same.
 """
+
 import copy
 import functools
 import multiprocessing
@@ -19,15 +20,21 @@ from typing import Optional
 import gymnasium as gym
 import numpy as np
 import torch
-
 from mani_skill.envs.utils.randomization.batched_rng import BatchedRNG
 
 from asymdex_ms import cli
 
 # What a restored env also needs to continue exactly as the original: its RNGs (auto-resets draw
 # episode seeds from them) and step counters (ManiSkill's and gymnasium's TimeLimit).
-_ENV_BOOKKEEPING = ("_main_rng", "_batched_main_rng", "_episode_rng", "_batched_episode_rng", "_episode_seed",
-                    "_elapsed_steps", "_np_random")  # fmt: skip
+_ENV_BOOKKEEPING = (
+    "_main_rng",
+    "_batched_main_rng",
+    "_episode_rng",
+    "_batched_episode_rng",
+    "_episode_seed",
+    "_elapsed_steps",
+    "_np_random",
+)
 
 
 def _time_limits(env):
@@ -54,7 +61,11 @@ def _freeze(value):
 
 
 def _thaw(value):
-    return BatchedRNG.from_rngs(copy.deepcopy(list(value))) if isinstance(value, _BatchedRNGState) else copy.deepcopy(value)
+    return (
+        BatchedRNG.from_rngs(copy.deepcopy(list(value)))
+        if isinstance(value, _BatchedRNGState)
+        else copy.deepcopy(value)
+    )
 
 
 def snapshot(env, with_torch_rng: bool) -> Optional[dict]:

@@ -11,6 +11,7 @@ SAPIEN.
 
     python -m asymdex_ms.vulkan_check     # exit 0 if usable, 1 if not
 """
+
 from __future__ import annotations
 
 import os

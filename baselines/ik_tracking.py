@@ -8,6 +8,7 @@ joint more than 0.1 rad from its target, e.g. a hand pushed into the other hand)
 apart: that error is the collision's, not the IK's. The env's bound on how far a base target may lead the base
 (``max_base_lead``) is lifted: it would pull these targets back, and the base would stop short of them.
 """
+
 import json
 import sys
 
@@ -19,7 +20,9 @@ from asymdex_ms.envs import se3
 
 
 def measure(env_id="BlockInCupArm-v1", targets=30, steps=90, seed=0) -> dict:
-    env = gym.make(env_id, space="sym", num_envs=1, observation_noise=False, action_noise=False, randomize_friction=False)
+    env = gym.make(
+        env_id, space="sym", num_envs=1, observation_noise=False, action_noise=False, randomize_friction=False
+    )
     u = env.unwrapped
     u.max_base_lead = (float("inf"), float("inf"))  # the targets jump 0.3 rad per joint: no lead bound here
     g = torch.Generator().manual_seed(seed)
@@ -44,11 +47,15 @@ def measure(env_id="BlockInCupArm-v1", targets=30, steps=90, seed=0) -> dict:
             rotation.append(se3.rotation_error(link.q, goal_q).norm().item())
         p, r = torch.tensor(position), torch.tensor(rotation)
         rows[role] = dict(
-            agent=agent.uid, targets=targets, blocked_by_contact=blocked,
-            position_median_mm=1000 * p.median().item(), position_p95_mm=1000 * p.quantile(0.95).item(),
-            rotation_median_deg=float(torch.rad2deg(r.median())), rotation_p95_deg=float(torch.rad2deg(r.quantile(0.95))),
+            agent=agent.uid,
+            targets=targets,
+            blocked_by_contact=blocked,
+            position_median_mm=1000 * p.median().item(),
+            position_p95_mm=1000 * p.quantile(0.95).item(),
+            rotation_median_deg=float(torch.rad2deg(r.median())),
+            rotation_p95_deg=float(torch.rad2deg(r.quantile(0.95))),
             unreachable_steps=unreachable,
-        )  # fmt: skip
+        )
     env.close()
     return rows
 

@@ -1,7 +1,8 @@
 """Plot training curves (return and success) of runs side by side, from their progress.csv.
 
-    python baselines/plot_learning.py runs/learn_asymdex runs/learn_sym --out baselines/learning_BlockInCup-v1.png
+python baselines/plot_learning.py runs/learn_asymdex runs/learn_sym --out baselines/learning_BlockInCup-v1.png
 """
+
 import csv
 from dataclasses import dataclass
 from pathlib import Path

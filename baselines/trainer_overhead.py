@@ -7,6 +7,7 @@ Every part uses the trainer's own ``Envs`` (CPU worker processes here, the GPU s
 of env steps. ``ratio`` is training / alone at ``--num-envs`` (goal >= 0.8); ``scaling`` is training at
 ``--num-envs`` / training with one env and otherwise the same run (goal >= 1.4 for 2 envs on 2 cores).
 """
+
 import csv
 import dataclasses
 import json
@@ -59,16 +60,26 @@ def training(train_args: ppo.Args) -> float:
 
 def main(args: Args) -> dict:
     train_args = ppo.Args(
-        env_id=args.env_id, space=args.space, num_envs=args.num_envs, num_steps=args.num_steps,
-        total_timesteps=args.steps, sim_backend=args.sim_backend, checkpoint_freq=10**9,
-    )  # fmt: skip
+        env_id=args.env_id,
+        space=args.space,
+        num_envs=args.num_envs,
+        num_steps=args.num_steps,
+        total_timesteps=args.steps,
+        sim_backend=args.sim_backend,
+        checkpoint_freq=10**9,
+    )
     alone = stepped_alone(train_args, args.steps)
     trained = training(train_args)
     one_env = training(dataclasses.replace(train_args, num_envs=1, num_steps=args.num_steps * args.num_envs))
     result = dict(
-        env_id=args.env_id, num_envs=args.num_envs, env_alone_steps_per_s=alone, training_steps_per_s=trained,
-        ratio=trained / alone, one_env_training_steps_per_s=one_env, scaling=trained / one_env,
-    )  # fmt: skip
+        env_id=args.env_id,
+        num_envs=args.num_envs,
+        env_alone_steps_per_s=alone,
+        training_steps_per_s=trained,
+        ratio=trained / alone,
+        one_env_training_steps_per_s=one_env,
+        scaling=trained / one_env,
+    )
     print(
         f"{args.num_envs} envs alone {alone:.1f} steps/s, training {trained:.1f} (ratio {trained / alone:.2f}); "
         f"1 env training {one_env:.1f} (scaling {trained / one_env:.2f})"

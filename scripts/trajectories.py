@@ -7,6 +7,7 @@ Each AsymDex env, in every space, is reset with seeds 0 and 1 and stepped with s
 (one CPU env). Per step, the observation, reward, success and failure are recorded; the file holds them as lists,
 and the comparison asks for equality to the last bit (CPU PhysX in one process is deterministic).
 """
+
 import argparse
 import json
 import sys

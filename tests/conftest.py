@@ -1,6 +1,5 @@
 import gymnasium as gym
 import pytest
-
 from mani_skill.utils.registration import REGISTERED_ENVS
 
 import asymdex_ms  # noqa: F401  (registers the envs)

@@ -1,16 +1,17 @@
 """The acquisition phase: the tabletop start, the pre-grasp annotations, the grasp env and the firm-grasp switch."""
+
 import json
 import re
 
 import gymnasium as gym
 import pytest
 import torch
+from conftest import TABLE_TASKS
 
 from asymdex_ms.envs import se3
 from asymdex_ms.envs.relative_control import relative_pose
 from asymdex_ms.grasp import acquisition
 from asymdex_ms.grasp.pregrasp import close_and_lift, load_pregrasps
-from conftest import TABLE_TASKS
 
 
 def _grasp_env(env_factory, env_id, roles, **kwargs):
@@ -81,6 +82,7 @@ def test_switch_waits_for_the_lift_and_a_steady_grasp(env_factory):
     u = env.unwrapped
     env.reset(seed=1)
     before_end = []
+
     def record(step):
         if step < acquisition.LIFT_STEPS - 1:
             before_end.append(bool(u.grasp_firm().any()))
@@ -214,7 +216,11 @@ def test_hand_over_switches_to_the_interaction_space_until_reset(env_factory):
         ("BlockInCup-v1", dict(start="shelf"), r"start must be one of \['in_hand', 'table'\]"),
         ("BlockInCup-v1", dict(phase="grasp"), "needs start='table'"),
         ("BlockInCup-v1", dict(phase="lift"), r"phase must be one of \['interact', 'grasp'\]"),
-        ("BottleCap-v1", dict(start="table", grasp_roles="dominant"), r"grasp_roles must be some of \['facilitating'\]"),
+        (
+            "BottleCap-v1",
+            dict(start="table", grasp_roles="dominant"),
+            r"grasp_roles must be some of \['facilitating'\]",
+        ),
         ("BottleCap-v1", dict(grasp_roles="facilitating"), "grasp_roles needs start='table'"),
     ],
 )

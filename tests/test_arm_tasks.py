@@ -1,9 +1,9 @@
 """The Kinova arm agents and the arm tasks: kinematics, IK, the Ability hand's linkage, the tasks' own
 measurements (beans, lid angle) and domain randomization."""
+
 import numpy as np
 import pytest
 import torch
-
 from conftest import NO_RANDOMIZATION
 
 from asymdex_ms.envs import se3
@@ -50,8 +50,10 @@ def test_ik_tracks_feasible_targets(arm_env):
     reached_p, reached_q = agent.base_pose(root)
     position = (reached_p - goal_p).norm(dim=-1)
     rotation = se3.rotation_error(reached_q, goal_q_pose).norm(dim=-1)
-    print(f"IK: position error median {position.median() * 1000:.3f} mm, 95th {position.quantile(0.95) * 1000:.3f} mm; "
-          f"rotation median {rotation.median():.2e} rad, 95th {rotation.quantile(0.95):.2e} rad")
+    print(
+        f"IK: position error median {position.median() * 1000:.3f} mm, 95th {position.quantile(0.95) * 1000:.3f} mm; "
+        f"rotation median {rotation.median():.2e} rad, 95th {rotation.quantile(0.95):.2e} rad"
+    )
     assert position.quantile(0.95) < 1e-3 and rotation.quantile(0.95) < 1e-2
     assert not unreachable.any()
 
@@ -167,12 +169,15 @@ def test_friction_is_drawn_per_episode(env_factory):
     env.reset(seed=1)
     u.set_state_dict(state)
     assert torch.equal(u._friction.friction[0], drawn[0])
-    assert u.lid._objs[0].get_collision_shapes()[0].physical_material.static_friction == pytest.approx(drawn[0][0].item())
+    assert u.lid._objs[0].get_collision_shapes()[0].physical_material.static_friction == pytest.approx(
+        drawn[0][0].item()
+    )
 
 
 def test_observation_noise_has_the_papers_scale(env_factory):
-    env = env_factory("BlockInCupArm-v1", obs_mode="state_dict", observation_noise=True, action_noise=False,
-                      randomize_friction=False)  # fmt: skip
+    env = env_factory(
+        "BlockInCupArm-v1", obs_mode="state_dict", observation_noise=True, action_noise=False, randomize_friction=False
+    )
     obs, _ = env.reset(seed=0)
     u = env.unwrapped
     joints, position, hand, turn = [], [], [], []
@@ -191,7 +196,9 @@ def test_observation_noise_has_the_papers_scale(env_factory):
     assert 0.05 < torch.cat(turn).norm(dim=-1).mean().item() < 0.2
     clean = env_factory("BlockInCupArm-v1", obs_mode="state_dict", **NO_RANDOMIZATION)
     obs, _ = clean.reset(seed=0)
-    assert torch.equal(obs["extra"]["dominant_qpos"], clean.unwrapped.observation_components()["dominant_qpos"].observe())
+    assert torch.equal(
+        obs["extra"]["dominant_qpos"], clean.unwrapped.observation_components()["dominant_qpos"].observe()
+    )
 
 
 def test_action_noise_moves_the_targets(env_factory):

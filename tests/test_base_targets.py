@@ -1,8 +1,8 @@
 """Base targets: a blocked base keeps its target within ``max_base_lead`` (no wind-up), counted in info; the
 ``base_targets`` kwarg picks what a command moves (the previous target, or the current pose as in Eq. 1)."""
+
 import pytest
 import torch
-
 from conftest import NO_RANDOMIZATION, make
 
 from asymdex_ms.envs import se3

@@ -1,4 +1,5 @@
 """Every command line: a user error is one line and a non-zero exit, --help describes every flag."""
+
 import dataclasses
 import re
 
@@ -20,18 +21,37 @@ def _error_line(capsys, tool, argv):
     return err[0]
 
 
-@pytest.mark.parametrize("argv, message", [
-    (["--total-timesteps", "0"], "--total-timesteps must be at least 1"),
-    (["--num-envs", "0"], "--num-envs must be at least 1"),
-    (["--num-envs", "-1"], "--num-envs must be at least 1"),
-    (["--env-id", "Nope-v1"], "unknown env id 'Nope-v1'; the AsymDex envs are \\['BlockInCup-v1'"),
-    (["--alpha", "1.5"], "--alpha must be in \\[0, 1\\]"),
-    (["--evaluate"], "--evaluate needs --checkpoint"),
-    (["--evaluate", "--checkpoint", "missing.pt"], "no checkpoint at missing.pt"),
-    (["--resume", "no_such_run"], "no run there"),
-    (["--env-id", "Switch-v1", "--num-envs", "1", "--num-steps", "4", "--total-timesteps", "4", "--sim-backend", "cpu",
-      "--env-kwargs", "start", "table"], "Switch-v1 has only the in-hand start|SwitchEnv has only the in-hand start"),
-])  # fmt: skip
+@pytest.mark.parametrize(
+    "argv, message",
+    [
+        (["--total-timesteps", "0"], "--total-timesteps must be at least 1"),
+        (["--num-envs", "0"], "--num-envs must be at least 1"),
+        (["--num-envs", "-1"], "--num-envs must be at least 1"),
+        (["--env-id", "Nope-v1"], "unknown env id 'Nope-v1'; the AsymDex envs are \\['BlockInCup-v1'"),
+        (["--alpha", "1.5"], "--alpha must be in \\[0, 1\\]"),
+        (["--evaluate"], "--evaluate needs --checkpoint"),
+        (["--evaluate", "--checkpoint", "missing.pt"], "no checkpoint at missing.pt"),
+        (["--resume", "no_such_run"], "no run there"),
+        (
+            [
+                "--env-id",
+                "Switch-v1",
+                "--num-envs",
+                "1",
+                "--num-steps",
+                "4",
+                "--total-timesteps",
+                "4",
+                "--sim-backend",
+                "cpu",
+                "--env-kwargs",
+                "start",
+                "table",
+            ],
+            "Switch-v1 has only the in-hand start|SwitchEnv has only the in-hand start",
+        ),
+    ],
+)
 def test_ppo_user_errors_are_one_line(capsys, tmp_path, monkeypatch, argv, message):
     monkeypatch.chdir(tmp_path)
     line = _error_line(capsys, ppo, argv)

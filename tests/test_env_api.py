@@ -1,8 +1,8 @@
 """The tasks behave like ManiSkill tasks: spaces, obs modes, determinism, state, errors."""
+
 import numpy as np
 import pytest
 import torch
-
 from conftest import ALL_TASKS, ARM_TASKS, NO_RANDOMIZATION, SHADOW_TASKS, make
 
 from asymdex_ms.envs.spaces import SPACES
@@ -46,11 +46,18 @@ def test_state_dict_names_the_flat_state(env_factory, space):
     assert torch.allclose(torch.cat(list(obs_dict["extra"].values()), dim=-1), obs)
 
 
-@pytest.mark.parametrize("env_id, dominant_object, facilitating_object", [
-    ("BlockInCup-v1", "block", "cup"), ("Stack-v1", "cup_d", "cup_f"), ("BottleCap-v1", "cap", "bottle"),
-    ("Switch-v1", "button", "switch"), ("BlockInCupArm-v1", "block", "cup"), ("Pour-v1", "cup_d", "cup_f"),
-    ("TwistLid-v1", "lid", "jar"),
-])  # fmt: skip
+@pytest.mark.parametrize(
+    "env_id, dominant_object, facilitating_object",
+    [
+        ("BlockInCup-v1", "block", "cup"),
+        ("Stack-v1", "cup_d", "cup_f"),
+        ("BottleCap-v1", "cap", "bottle"),
+        ("Switch-v1", "button", "switch"),
+        ("BlockInCupArm-v1", "block", "cup"),
+        ("Pour-v1", "cup_d", "cup_f"),
+        ("TwistLid-v1", "lid", "jar"),
+    ],
+)
 def test_roles_are_exposed(env_factory, env_id, dominant_object, facilitating_object):
     u = env_factory(env_id).unwrapped
     if env_id in SHADOW_TASKS:
@@ -188,7 +195,10 @@ def test_wrong_action_size_raises(env_factory):
         (dict(control_mode="pd_joint_delta_pos"), "valid: 'pd_joint_pos'"),
         (dict(env_id="TwistLid-v1", facilitating_hand="shadow"), "valid: \\['ability', 'allegro'\\]"),
         (dict(env_id="Pour-v1", robot_uids="panda"), "the arm tasks choose their robots"),
-        (dict(env_id="BlockInCupArm-v1", facilitating="allegro"), "unknown kwargs \\['facilitating'\\].*'facilitating_hand'"),
+        (
+            dict(env_id="BlockInCupArm-v1", facilitating="allegro"),
+            "unknown kwargs \\['facilitating'\\].*'facilitating_hand'",
+        ),
     ],
 )
 def test_bad_kwargs_raise(kwargs, message):

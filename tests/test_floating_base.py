@@ -1,8 +1,8 @@
 """The 4-joint wrist of the floating base reaches every orientation and tracks through Euler singularities."""
+
 import math
 
 import torch
-
 from mani_skill.utils.geometry.rotation_conversions import random_quaternions
 
 from asymdex_ms.agents import floating_base
@@ -35,7 +35,9 @@ def test_tracking_through_the_euler_singularity():
         target = se3.quaternion_multiply(se3.axis_angle_to_quaternion(0.05 * axes), target)
         q = floating_base.solve_wrist(q, target)
         worst_error = max(worst_error, orientation_error(q, target).max().item())
-        worst_manipulability = min(worst_manipulability, floating_base.manipulability(floating_base.wrist_frames(q)[1]).min().item())
+        worst_manipulability = min(
+            worst_manipulability, floating_base.manipulability(floating_base.wrist_frames(q)[1]).min().item()
+        )
     assert worst_error < 0.01  # within a fifth of one step's rotation, every step
     assert worst_manipulability > 0.3  # never near a singular configuration
 

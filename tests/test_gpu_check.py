@@ -1,4 +1,5 @@
 """The prepared GPU-sim check runs its plumbing here (``--dry-run``), and refuses to run the real check without CUDA."""
+
 import json
 import os
 import subprocess
@@ -15,8 +16,9 @@ ROOT = Path(__file__).resolve().parent.parent
 
 def test_the_dry_run_checks_one_task_and_a_ppo_run(tmp_path):
     env = dict(os.environ, PY=sys.executable, OUT=str(tmp_path))
-    done = subprocess.run(["bash", "scripts/gpu_check.sh", "--dry-run"], cwd=ROOT, env=env, capture_output=True,
-                          text=True, timeout=600)  # fmt: skip
+    done = subprocess.run(
+        ["bash", "scripts/gpu_check.sh", "--dry-run"], cwd=ROOT, env=env, capture_output=True, text=True, timeout=600
+    )
     assert done.returncode == 0, done.stdout[-3000:] + done.stderr[-3000:]
     assert "would run: python -m asymdex_ms.gpu_check" in done.stdout
     result = json.loads((tmp_path / "gpu_check_dry.json").read_text())

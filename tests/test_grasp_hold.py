@@ -5,6 +5,7 @@ Each holding base follows a random smooth trajectory for 3 s (sums of sinusoids:
 base frame may drift by at most 1 cm and 5 degrees. A hand that holds nothing keeps still (a floating
 one is first lifted out of the way). Arm tasks run with their default domain randomization.
 """
+
 import math
 
 import pytest
@@ -14,8 +15,8 @@ from conftest import ALL_TASKS
 from asymdex_ms.agents.shadow_hand import ShadowHand
 from asymdex_ms.envs import se3
 from asymdex_ms.envs.bimanual import ROLES
-from asymdex_ms.envs.spaces import SPACES
 from asymdex_ms.envs.relative_control import relative_pose
+from asymdex_ms.envs.spaces import SPACES
 
 SECONDS, POSITION_AMPLITUDE, ROTATION_AMPLITUDE = 3.0, 0.08, 0.4
 # The arms turn a hand at most ~1.2 rad/s (Kinova's joint velocity limits): their rotations are kept within it.
@@ -102,7 +103,9 @@ def test_a_missing_grasp_file_is_an_error_that_names_the_command_and_the_command
     from asymdex_ms.envs import grasps
 
     monkeypatch.setattr(grasps, "GRASP_DIR", tmp_path)
-    with pytest.raises(FileNotFoundError, match="make them with `python -m asymdex_ms.envs.grasps --env-id BottleCap-v1`"):
+    with pytest.raises(
+        FileNotFoundError, match="make them with `python -m asymdex_ms.envs.grasps --env-id BottleCap-v1`"
+    ):
         gym.make("BottleCap-v1", num_envs=1)
     written = grasps.synthesize("BottleCap-v1")
     assert written == tmp_path / "bottle_cap.json"

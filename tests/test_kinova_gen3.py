@@ -1,4 +1,5 @@
 """The Kinova Gen3 arm asset (for the arm tasks): URDF from robosuite's MJCF, checked against Kinova's own numbers."""
+
 import xml.etree.ElementTree as ET
 
 import numpy as np
@@ -20,12 +21,21 @@ KINOVA_ORIGINS = [
     ((0, -0.10593, -0.00017505), (-np.pi / 2, 0, 0)),
     ((0, 0, -0.061525), (np.pi, 0, 0)),  # fixed: bracelet -> end effector (our tool_flange)
 ]
-LINKS = ["shoulder_link", "HalfArm1_Link", "HalfArm2_Link", "forearm_link", "SphericalWrist1_Link",
-         "SphericalWrist2_Link", "Bracelet_Link", "tool_flange"]  # fmt: skip
+LINKS = [
+    "shoulder_link",
+    "HalfArm1_Link",
+    "HalfArm2_Link",
+    "forearm_link",
+    "SphericalWrist1_Link",
+    "SphericalWrist2_Link",
+    "Bracelet_Link",
+    "tool_flange",
+]
 
 
 def _transform(xyz, rpy, angle=0.0):
     """URDF joint origin (R = Rz Ry Rx) followed by a turn about the joint's z axis."""
+
     def rot(axis, a):
         c, s = np.cos(a), np.sin(a)
         i, j = [k for k in range(3) if k != axis]

@@ -1,4 +1,5 @@
 """ManiSkill's own recording, replay and wrappers on our envs."""
+
 import importlib.metadata
 import json
 
@@ -8,17 +9,17 @@ import imageio.v3 as iio
 import numpy as np
 import pytest
 import torch
+from conftest import ALL_TASKS, make
 from mani_skill.trajectory import replay_trajectory
 from mani_skill.utils.wrappers import CPUGymWrapper, FlattenRGBDObservationWrapper, RecordEpisode
 from mani_skill.vector.wrappers.gymnasium import ManiSkillVectorEnv
 
-from conftest import ALL_TASKS, make
-
 
 def _record(tmp_path, env_id, steps=6, seed=3):
     """One episode of random actions in a fresh env, saved by ManiSkill's RecordEpisode (.h5 + .json)."""
-    env = RecordEpisode(make(env_id, obs_mode="state"), str(tmp_path), trajectory_name="demo", save_video=False,
-                        save_on_reset=False)  # fmt: skip
+    env = RecordEpisode(
+        make(env_id, obs_mode="state"), str(tmp_path), trajectory_name="demo", save_video=False, save_on_reset=False
+    )
     env.reset(seed=seed)
     g = torch.Generator().manual_seed(seed)
     for _ in range(steps):
@@ -51,8 +52,11 @@ def test_replay_trajectory_by_env_states_and_by_actions(tmp_path, env_id):
     assert meta["episodes"][0]["control_mode"] == "pd_joint_pos"  # a string, not the agents' dict
     original = _states(recorded)
     for by_states in (True, False):
-        replay_trajectory.main(replay_trajectory.Args(traj_path=str(recorded), save_traj=True, allow_failure=True,
-                                                      use_env_states=by_states))  # fmt: skip
+        replay_trajectory.main(
+            replay_trajectory.Args(
+                traj_path=str(recorded), save_traj=True, allow_failure=True, use_env_states=by_states
+            )
+        )
         out = tmp_path / "demo.state.pd_joint_pos.physx_cpu.h5"
         replayed = _states(out)
         assert set(replayed) == set(original)
@@ -70,8 +74,13 @@ def test_record_episode_with_info_on_video(tmp_path):
     # mani-skill 3.0.1 calls float() on size-1 arrays there, which numpy 2.4 refuses: the package holds numpy below it
     numpy_pin = next(r for r in importlib.metadata.requires("asymdex_ms") if r.startswith("numpy"))
     assert "<2.4" in numpy_pin and tuple(int(v) for v in np.__version__.split(".")[:2]) < (2, 4)
-    env = RecordEpisode(make("BottleCap-v1", render_mode="rgb_array"), str(tmp_path), save_trajectory=False,
-                        info_on_video=True, video_fps=30)  # fmt: skip
+    env = RecordEpisode(
+        make("BottleCap-v1", render_mode="rgb_array"),
+        str(tmp_path),
+        save_trajectory=False,
+        info_on_video=True,
+        video_fps=30,
+    )
     env.reset(seed=0)
     for _ in range(4):
         env.step(torch.zeros(env.action_space.shape))

@@ -1,22 +1,22 @@
 """The PPO trainer: its pieces against references, resume equivalence, learning, and every space."""
+
 import csv
+import json
 import os
 import signal
 import subprocess
 import sys
 import time
-from pathlib import Path
-
-import json
 from dataclasses import replace
+from pathlib import Path
 
 import numpy as np
 import pytest
 import torch
+from conftest import ALL_TASKS
 
 from asymdex_ms import cli, ppo
 from asymdex_ms.vec_env import Envs
-from conftest import ALL_TASKS
 
 TOY = "toy_env:PointReach-v0"
 
@@ -77,9 +77,17 @@ def test_the_update_starts_from_the_policy_that_acted(tmp_path):
 
 def _toy_args(tmp_path, **kw):
     defaults = dict(
-        env_id=TOY, runs_dir=str(tmp_path), num_envs=2, num_steps=64, minibatch_size=64, update_epochs=4,
-        total_timesteps=128 * 6, checkpoint_freq=3, sim_backend="cpu", learning_rate=1e-3,
-    )  # fmt: skip
+        env_id=TOY,
+        runs_dir=str(tmp_path),
+        num_envs=2,
+        num_steps=64,
+        minibatch_size=64,
+        update_epochs=4,
+        total_timesteps=128 * 6,
+        checkpoint_freq=3,
+        sim_backend="cpu",
+        learning_rate=1e-3,
+    )
     return ppo.Args(**{**defaults, **kw})
 
 
@@ -145,12 +153,25 @@ def _evaluated_once(run):
 @pytest.mark.parametrize("space", ["sym", "asym", "rel", "asymdex"])
 def test_short_run_on_block_in_cup(tmp_path, space):
     run = ppo.train(
-        ppo.Args(env_id="BlockInCup-v1", space=space, runs_dir=str(tmp_path), num_envs=2, num_steps=16,
-                 total_timesteps=64, checkpoint_freq=1, sim_backend="cpu")
-    )  # fmt: skip
+        ppo.Args(
+            env_id="BlockInCup-v1",
+            space=space,
+            runs_dir=str(tmp_path),
+            num_envs=2,
+            num_steps=16,
+            total_timesteps=64,
+            checkpoint_freq=1,
+            sim_backend="cpu",
+        )
+    )
     config = json.loads((run / "config.json").read_text())
     # the values the run used, not the defaults' None
-    assert (config["num_envs"], config["alpha"], config["sim_backend"], config["total_timesteps"]) == (2, 0.5, "cpu", 64)
+    assert (config["num_envs"], config["alpha"], config["sim_backend"], config["total_timesteps"]) == (
+        2,
+        0.5,
+        "cpu",
+        64,
+    )
     assert len(list(csv.DictReader(open(run / "progress.csv")))) == 2
     assert any(name.startswith("events.out.tfevents") for name in os.listdir(run))
     if space == "asymdex":  # the evaluation repeats itself and records its first episode
@@ -171,8 +192,26 @@ def test_short_run_on_each_other_task(tmp_path, env_id):
 def _start_trainer(tmp_path, name, *flags):
     """A trainer process on the toy env, once it has logged ``rows`` updates: (process, its log file)."""
     env = dict(os.environ, PYTHONPATH=os.pathsep.join([str(Path(__file__).parent), *sys.path]))
-    cmd = [sys.executable, "-m", "asymdex_ms.ppo", "--env-id", TOY, "--runs-dir", str(tmp_path), "--exp-name", name,
-           "--num-envs", "2", "--num-steps", "64", "--total-timesteps", "100000000", "--sim-backend", "cpu", *flags]  # fmt: skip
+    cmd = [
+        sys.executable,
+        "-m",
+        "asymdex_ms.ppo",
+        "--env-id",
+        TOY,
+        "--runs-dir",
+        str(tmp_path),
+        "--exp-name",
+        name,
+        "--num-envs",
+        "2",
+        "--num-steps",
+        "64",
+        "--total-timesteps",
+        "100000000",
+        "--sim-backend",
+        "cpu",
+        *flags,
+    ]
     log = tmp_path / f"{name}.log"
     proc = subprocess.Popen(cmd, env=env, stdout=open(log, "w"), stderr=subprocess.STDOUT)
     return proc, log
@@ -227,8 +266,15 @@ def test_a_killed_run_resumes_without_logging_an_update_twice(tmp_path):
 
 def test_same_seed_runs_on_a_real_task_are_the_same(tmp_path):
     """Through auto-resets (episodes of 12 steps in 3 updates of 16): the CPU workers are seeded by the run."""
-    args = dict(env_id="Switch-v1", runs_dir=str(tmp_path), num_envs=1, num_steps=16, total_timesteps=48,
-                sim_backend="cpu", env_kwargs=dict(max_episode_steps=12))  # fmt: skip
+    args = dict(
+        env_id="Switch-v1",
+        runs_dir=str(tmp_path),
+        num_envs=1,
+        num_steps=16,
+        total_timesteps=48,
+        sim_backend="cpu",
+        env_kwargs=dict(max_episode_steps=12),
+    )
     first = ppo.train(ppo.Args(exp_name="first", **args))
     second = ppo.train(ppo.Args(exp_name="second", **args))
     a, b = _params(first)[0], _params(second)[0]
@@ -261,13 +307,24 @@ def test_a_second_trainer_on_the_same_run_is_refused(tmp_path):
 
 def test_a_failed_start_leaves_no_run_dir(tmp_path):
     with pytest.raises(ValueError, match="unknown kwargs"):
-        ppo.train(ppo.Args(env_id="Switch-v1", runs_dir=str(tmp_path), num_envs=1, num_steps=8, total_timesteps=8,
-                           sim_backend="cpu", env_kwargs=dict(colour="red")))  # fmt: skip
+        ppo.train(
+            ppo.Args(
+                env_id="Switch-v1",
+                runs_dir=str(tmp_path),
+                num_envs=1,
+                num_steps=8,
+                total_timesteps=8,
+                sim_backend="cpu",
+                env_kwargs=dict(colour="red"),
+            )
+        )
     assert list(tmp_path.iterdir()) == []
 
 
 def test_a_diverging_update_keeps_the_last_good_checkpoint(tmp_path):
-    args = _toy_args(tmp_path, exp_name="nan", checkpoint_freq=2, total_timesteps=128 * 8, env_kwargs=dict(nan_reward_after=200))
+    args = _toy_args(
+        tmp_path, exp_name="nan", checkpoint_freq=2, total_timesteps=128 * 8, env_kwargs=dict(nan_reward_after=200)
+    )
     with pytest.raises(cli.TrainingError, match="NaN or infinite"):
         ppo.train(args)
     state = ppo.load_checkpoint(tmp_path / "nan" / "checkpoints" / "latest.pt")

@@ -1,9 +1,9 @@
 """Eq. 1 (relative_control.py) and the SE(3) helpers it rests on."""
+
 import math
 
 import pytest
 import torch
-
 from mani_skill.utils.geometry.rotation_conversions import random_quaternions
 
 from asymdex_ms.envs import se3

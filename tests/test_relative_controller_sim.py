@@ -1,4 +1,5 @@
 """Eq. 1 in simulation: alpha decides which hand moves, not where the dominant hand ends up."""
+
 import math
 
 import pytest
@@ -14,9 +15,11 @@ def _run(env_factory, alpha, command, hold_steps=20, settle_steps=40):
     env = env_factory(space="asymdex", alpha=alpha)
     env.reset(seed=11)
     u = env.unwrapped
+
     def poses():
         d, f, P_f = u.dominant.base_link.pose, u.facilitating.base_link.pose, u.cup.pose
         return d, f, relative_pose(P_f.p, P_f.q, d.p, d.q)
+
     d0, f0, r0 = poses()
     action = torch.zeros(env.action_space.shape)
     action[:, 20:] = command

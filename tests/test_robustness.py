@@ -1,10 +1,10 @@
 """Bad input raises a clear ValueError and leaves the env as it was; the env's state and noise are exact."""
+
 import numpy as np
 import pytest
 import torch
-from mani_skill.utils import common
-
 from conftest import NO_RANDOMIZATION, make
+from mani_skill.utils import common
 
 from asymdex_ms import ppo
 
@@ -22,8 +22,11 @@ def env():
     env.close()
 
 
-@pytest.mark.parametrize("action", [np.zeros((2, 26)), np.zeros(()), 3.0, np.zeros((1, 1, 26)), np.zeros(25), "abc"],
-                         ids=["batch-of-2", "0-d", "scalar", "(1,1,26)", "25", "text"])  # fmt: skip
+@pytest.mark.parametrize(
+    "action",
+    [np.zeros((2, 26)), np.zeros(()), 3.0, np.zeros((1, 1, 26)), np.zeros(25), "abc"],
+    ids=["batch-of-2", "0-d", "scalar", "(1,1,26)", "25", "text"],
+)
 def test_a_bad_action_raises_and_changes_nothing(env, action):
     env.reset(seed=0)
     env.step(torch.full((1, 26), 0.2))
@@ -71,11 +74,14 @@ def test_partial_reset_with_no_env_raises_before_anything_moves(env):
     env.reset(options={"env_idx": [0]})
 
 
-@pytest.mark.parametrize("source, message", [
-    (dict(space="sym"), "prev_action has shape"),  # another space
-    (dict(env_id="Stack-v1"), "does not fit"),  # another task
-    ("nan", "NaN"),
-])  # fmt: skip
+@pytest.mark.parametrize(
+    "source, message",
+    [
+        (dict(space="sym"), "prev_action has shape"),  # another space
+        (dict(env_id="Stack-v1"), "does not fit"),  # another task
+        ("nan", "NaN"),
+    ],
+)
 def test_set_state_dict_checks_the_whole_state_before_writing(env, source, message):
     env.reset(seed=0)
     if source == "nan":
@@ -99,7 +105,9 @@ def test_set_state_dict_takes_numpy_as_trajectory_files_hold(env):
     env.reset(seed=0)
     env.step(torch.full((1, 26), 0.5))
     state = {k: v for k, v in common.to_numpy(env.unwrapped.get_state_dict()).items()}
-    state = {k: ({kk: vv.copy() for kk, vv in v.items()} if isinstance(v, dict) else v.copy()) for k, v in state.items()}
+    state = {
+        k: ({kk: vv.copy() for kk, vv in v.items()} if isinstance(v, dict) else v.copy()) for k, v in state.items()
+    }
     obs = env.unwrapped.get_obs()
     env.step(torch.full((1, 26), -0.5))
     env.unwrapped.set_state_dict(state)

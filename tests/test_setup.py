@@ -1,4 +1,5 @@
 """The Vulkan check that scripts/setup.sh relies on."""
+
 import os
 import subprocess
 import sys

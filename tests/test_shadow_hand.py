@@ -11,6 +11,9 @@ import pytest
 import sapien
 import torch
 import trimesh
+from mani_skill.envs.sapien_env import BaseEnv
+from mani_skill.utils.registration import register_env
+from mani_skill.utils.structs.types import SimConfig
 from transforms3d.quaternions import axangle2quat, qmult, quat2mat
 
 import asymdex_ms.agents  # noqa: F401  (registers the agents)
@@ -18,9 +21,6 @@ from asymdex_ms.agents.hand_agent import COLLISION_BITS
 from asymdex_ms.agents.shadow_hand import COUPLING_RATIO, ShadowHand
 from asymdex_ms.assets import wheels
 from asymdex_ms.assets.shadow_hand import GYMNASIUM_ROBOTICS, MJCF_DIR, STL_DIR, ensure_shadow_hand
-from mani_skill.envs.sapien_env import BaseEnv
-from mani_skill.utils.registration import register_env
-from mani_skill.utils.structs.types import SimConfig
 
 RIGHT_POSE, LEFT_POSE = sapien.Pose([0, 0, 0.5]), sapien.Pose([1.0, 0, 0.5])
 M = np.diag([-1.0, 1.0, 1.0, 1.0])
@@ -95,8 +95,10 @@ def hands(env):
 
 
 def step(env, right=None, left=None, n=1):
-    action = {f"{agent.uid}-{i}": np.zeros((1, 27)) if a is None else np.asarray(a, dtype=np.float32)[None]
-              for i, (agent, a) in enumerate(zip(hands(env), (right, left)))}
+    action = {
+        f"{agent.uid}-{i}": np.zeros((1, 27)) if a is None else np.asarray(a, dtype=np.float32)[None]
+        for i, (agent, a) in enumerate(zip(hands(env), (right, left)))
+    }
     for _ in range(n):
         env.step(action)
 
@@ -150,7 +152,9 @@ def test_wheel_errors_are_clear(tmp_path, monkeypatch):
     monkeypatch.setattr(wheels.subprocess, "run", fake_pip)
     with pytest.raises(wheels.WheelError, match="checksum mismatch"):
         wheels.fetch_wheel(pinned)
-    monkeypatch.setattr(wheels.subprocess, "run", lambda cmd, **kw: wheels.subprocess.CompletedProcess(cmd, 1, "", "404"))
+    monkeypatch.setattr(
+        wheels.subprocess, "run", lambda cmd, **kw: wheels.subprocess.CompletedProcess(cmd, 1, "", "404")
+    )
     with pytest.raises(wheels.WheelError, match="could not download"):
         wheels.fetch_wheel(pinned)
 
@@ -209,8 +213,8 @@ def test_left_is_mirror_of_right(env):
             agent.robot.set_qpos(q)
         for name in right.robot.links_map:
             r = np.linalg.inv(RIGHT_POSE.to_transformation_matrix()) @ matrix(right.robot.links_map[name].pose)
-            l = np.linalg.inv(LEFT_POSE.to_transformation_matrix()) @ matrix(left.robot.links_map[name].pose)
-            assert np.allclose(l, M @ r @ M, atol=1e-5), name
+            m = np.linalg.inv(LEFT_POSE.to_transformation_matrix()) @ matrix(left.robot.links_map[name].pose)
+            assert np.allclose(m, M @ r @ M, atol=1e-5), name
 
 
 def test_no_sag_with_zero_actions(env):

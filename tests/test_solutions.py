@@ -3,15 +3,14 @@ demonstrations that ManiSkill's own replay tool replays with their success.
 
 Episodes run as ``solve`` runs them: seeds 0, 1, ... one after the other in one env. The order matters a little, as
 PhysX keeps contact caches across resets (BottleCap-v1's seed 1 fails as the first episode of a fresh env)."""
+
 import json
 
 import h5py
 import pytest
 import torch
-
-from mani_skill.trajectory import replay_trajectory
-
 from conftest import make
+from mani_skill.trajectory import replay_trajectory
 
 from asymdex_ms import solve
 from asymdex_ms.envs import se3
@@ -43,8 +42,13 @@ def test_the_solution_ends_with_the_cap_gripped_by_two_fingers():
     env, info = _solved("BottleCap-v1", seed=0)
     u = env.unwrapped
     links = u.dominant.robot.links_map
-    index, middle = (sum(u.scene.get_pairwise_contact_forces(links[f"{f}{part}"], u.cap).norm(dim=-1)
-                         for part in ("proximal", "middle", "distal")) for f in ("ff", "mf"))  # fmt: skip
+    index, middle = (
+        sum(
+            u.scene.get_pairwise_contact_forces(links[f"{f}{part}"], u.cap).norm(dim=-1)
+            for part in ("proximal", "middle", "distal")
+        )
+        for f in ("ff", "mf")
+    )
     env.close()
     assert info["success"][0] and info["cap_held"][0]
     assert index[0] > u.held_force and middle[0] > u.held_force  # the scissor grip: index and middle on the cap
@@ -81,7 +85,10 @@ def test_the_index_fingertip_presses_the_rocker_and_the_switch_stays_in_its_gras
     on the button), under which the facilitating grasp keeps the switch within 1 cm of where it put it."""
     env, info = _solved("Switch-v1", seed=0)
     u = env.unwrapped
-    on_button = {link.name: u.scene.get_pairwise_contact_forces(link, u.button).norm(dim=-1)[0] for link in u.dominant.robot.links}
+    on_button = {
+        link.name: u.scene.get_pairwise_contact_forces(link, u.button).norm(dim=-1)[0]
+        for link in u.dominant.robot.links
+    }
     base = u.facilitating.base_link.pose
     held = relative_pose(base.p, base.q, u.switch.pose.p, u.switch.pose.q)[0][0]
     env.close()
@@ -102,7 +109,11 @@ def test_the_lid_is_turned_by_the_middle_fingertip_alone_not_the_wrist():
     start, touching, fingertip = None, set(), u.dominant.tip_links["mftip"].name
     while True:
         _, _, terminated, truncated, info = env.step(solution.act(env))
-        touching |= {link.name for link in u.dominant.robot.links if u.scene.get_pairwise_contact_forces(link, u.lid).norm(dim=-1)[0] > 0}
+        touching |= {
+            link.name
+            for link in u.dominant.robot.links
+            if u.scene.get_pairwise_contact_forces(link, u.lid).norm(dim=-1)[0] > 0
+        }
         P_f, base = u.jar.pose, u.dominant.base_link.pose
         q_rel = relative_pose(P_f.p, P_f.q, base.p, base.q)[1]
         start = q_rel if start is None and solution.phase[0] != 0 else start  # once aligned over the lid
@@ -122,17 +133,22 @@ def test_solve_records_successful_demonstrations_that_replay(tmp_path):
     with h5py.File(trajectory, "r") as f:
         assert sorted(f.keys()) == ["traj_0", "traj_1"] and f["traj_0"]["success"][-1]
     for by_states in (True, False):
-        replay_trajectory.main(replay_trajectory.Args(traj_path=str(trajectory), save_traj=True, use_env_states=by_states))
+        replay_trajectory.main(
+            replay_trajectory.Args(traj_path=str(trajectory), save_traj=True, use_env_states=by_states)
+        )
         replayed = tmp_path / "BottleCap-v1.state.pd_joint_pos.physx_cpu.h5"
         with h5py.File(replayed, "r") as f:  # allow_failure is off: only episodes that succeed again are saved
             assert sorted(f.keys()) == ["traj_0", "traj_1"] and all(f[k]["success"][-1] for k in f)
 
 
-@pytest.mark.parametrize("argv, message", [
-    (["--env-id", "Nope-v1"], f"no reference solution for 'Nope-v1'; solved tasks: {sorted(SOLUTIONS)}"),
-    (["--episodes", "0"], "--episodes must be at least 1, got 0"),
-    (["--render-video"], "--render-video writes into --record-dir: give one"),
-])  # fmt: skip
+@pytest.mark.parametrize(
+    "argv, message",
+    [
+        (["--env-id", "Nope-v1"], f"no reference solution for 'Nope-v1'; solved tasks: {sorted(SOLUTIONS)}"),
+        (["--episodes", "0"], "--episodes must be at least 1, got 0"),
+        (["--render-video"], "--render-video writes into --record-dir: give one"),
+    ],
+)
 def test_solve_user_errors_are_one_line(capsys, argv, message):
     with pytest.raises(SystemExit) as stopped:
         solve.cli_main(argv)

@@ -1,4 +1,5 @@
 """What is particular to each task: its objects behave physically and its success reads simulated state."""
+
 import sapien
 import torch
 

@@ -1,4 +1,5 @@
 """Video export, the benchmark, and ManiSkill's own tools run on our env ids."""
+
 import subprocess
 import sys
 
@@ -36,7 +37,9 @@ def test_maniskill_random_action_demo():
     out = _run("mani_skill.examples.demo_random_action", "-e", "BlockInCup-v1", "-s", "0")
     # it prints the env it made (our flat action, our control mode as one string) and every step's info
     assert "Action space Box(-1.0, 1.0, (1, 26), float32)" in out and "Control mode pd_joint_pos\n" in out, out[:2000]
-    assert "'elapsed_steps': tensor([2]" in out and ("terminated tensor([True])" in out or "truncated tensor([True])" in out)
+    assert "'elapsed_steps': tensor([2]" in out and (
+        "terminated tensor([True])" in out or "truncated tensor([True])" in out
+    )
 
 
 def test_maniskill_benchmark_cpu_sim():

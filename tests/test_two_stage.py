@@ -1,4 +1,5 @@
 """The two-stage pipeline and its baselines: equal budgets, and a short run of each method end to end."""
+
 import json
 from pathlib import Path
 
@@ -123,11 +124,15 @@ def test_pipeline_switches_on_a_firm_grasp_then_runs_the_interaction_policy():
     in_hand.close()
     grasp = {"facilitating": _ScriptedGrasp("BottleCap-v1", "facilitating")}
     kwargs = dict(space="asymdex")
-    result = two_stage.run_pipeline("BottleCap-v1", grasp, _StillInteraction(obs_dim, act_dim), kwargs, episodes=2, seed=0)
+    result = two_stage.run_pipeline(
+        "BottleCap-v1", grasp, _StillInteraction(obs_dim, act_dim), kwargs, episodes=2, seed=0
+    )
     assert result["grasp_rate"] > 0  # the scripted closing holds (the switch fires on 7 of 8 seeds tried)
     assert result["success_rate"] == 0.0  # a still dominant hand does not take the cap off
     with pytest.raises(ValueError, match="interaction policy takes"):
-        two_stage.run_pipeline("BottleCap-v1", grasp, _StillInteraction(obs_dim + 1, act_dim), kwargs, episodes=1, seed=0)
+        two_stage.run_pipeline(
+            "BottleCap-v1", grasp, _StillInteraction(obs_dim + 1, act_dim), kwargs, episodes=1, seed=0
+        )
     with pytest.raises(ValueError, match="grasps with"):
         two_stage.run_pipeline("BottleCap-v1", {}, _StillInteraction(obs_dim, act_dim), kwargs, episodes=1, seed=0)
 

@@ -3,6 +3,7 @@
 Deterministic given its seed, and it exposes get_state/set_state/get_obs, so the trainer can
 checkpoint it exactly. Workers import it through the env id "toy_env:PointReach-v0".
 """
+
 import gymnasium as gym
 import numpy as np
 

@@ -6,6 +6,10 @@ from asymdex_ms.agents.kinova_gen3 import KinovaGen3AbilityLeft, KinovaGen3Alleg
 from asymdex_ms.agents.shadow_hand import ShadowHand, ShadowHandLeft, ShadowHandRight
 
 __all__ = [
-    "ShadowHand", "ShadowHandLeft", "ShadowHandRight",
-    "KinovaGen3AllegroRight", "KinovaGen3AbilityLeft", "KinovaGen3AllegroLeft",
-]  # fmt: skip
+    "ShadowHand",
+    "ShadowHandLeft",
+    "ShadowHandRight",
+    "KinovaGen3AllegroRight",
+    "KinovaGen3AbilityLeft",
+    "KinovaGen3AllegroLeft",
+]

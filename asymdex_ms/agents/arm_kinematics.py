@@ -21,9 +21,11 @@ def _urdf_origin(joint) -> np.ndarray:
     r, p, y = [float(v) for v in origin.get("rpy", "0 0 0").split()] if origin is not None else [0.0] * 3
     cr, sr, cp, sp, cy, sy = np.cos(r), np.sin(r), np.cos(p), np.sin(p), np.cos(y), np.sin(y)
     T = np.eye(4)
-    T[:3, :3] = np.array([[cy, -sy, 0], [sy, cy, 0], [0, 0, 1]]) @ np.array(
-        [[cp, 0, sp], [0, 1, 0], [-sp, 0, cp]]
-    ) @ np.array([[1, 0, 0], [0, cr, -sr], [0, sr, cr]])
+    T[:3, :3] = (
+        np.array([[cy, -sy, 0], [sy, cy, 0], [0, 0, 1]])
+        @ np.array([[cp, 0, sp], [0, 1, 0], [-sp, 0, cp]])
+        @ np.array([[1, 0, 0], [0, cr, -sr], [0, sr, cr]])
+    )
     T[:3, 3] = xyz
     return T
 

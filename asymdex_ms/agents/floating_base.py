@@ -9,10 +9,10 @@ higher manipulability, which keeps it away from singular configurations: every o
 reachable and tracked smoothly. All functions are batched over environments and cheap (a few
 dozen small tensor ops), since they run every control step.
 """
+
 import torch
 
 from asymdex_ms.envs import se3
-
 
 _COFACTOR_SIGNS = torch.tensor([1.0, -1.0, 1.0, -1.0])
 

@@ -12,7 +12,6 @@ Subclasses set the joint and link names, the gains and the root's kinematics. Jo
 from dataclasses import dataclass
 
 import torch
-
 from mani_skill.agents.base_agent import BaseAgent
 from mani_skill.agents.controllers import PDJointPosControllerConfig, PDJointPosMimicControllerConfig
 from mani_skill.agents.controllers.pd_joint_pos import PDJointPosMimicController
@@ -77,7 +76,10 @@ class HandAgent(BaseAgent):
     def urdf_config(self):
         return dict(
             _materials=dict(finger=self.finger_material),
-            link={name: dict(material="finger", patch_radius=0.02, min_patch_radius=0.01) for name in self.contact_link_names},
+            link={
+                name: dict(material="finger", patch_radius=0.02, min_patch_radius=0.01)
+                for name in self.contact_link_names
+            },
         )
 
     def _gains(self, joint: str) -> tuple:

@@ -16,7 +16,6 @@ fingers' q1); each finger's q2 follows as q2 = 1.0585 q1 + 0.7235, the hand's li
 import numpy as np
 import sapien
 import torch
-
 from mani_skill.agents.base_agent import Keyframe
 from mani_skill.agents.registration import register_agent
 
@@ -98,7 +97,12 @@ class KinovaGen3Allegro(KinovaGen3Hand):
     # index (joint 0-3), middle (4-7), ring (8-11), thumb (12-15)
     tip_link_names = dict(fftip="link_3.0_tip", mftip="link_7.0_tip", rftip="link_11.0_tip", thtip="link_15.0_tip")
     base_link_name, palm_link_name = "wrist", "palm"
-    contact_link_names = ["palm", "base_link", *(f"link_{i}.0" for i in range(16)), *(f"link_{i}.0_tip" for i in (3, 7, 11, 15))]
+    contact_link_names = [
+        "palm",
+        "base_link",
+        *(f"link_{i}.0" for i in range(16)),
+        *(f"link_{i}.0_tip" for i in (3, 7, 11, 15)),
+    ]
     keyframes = dict(rest=Keyframe(qpos=np.zeros(7 + 16), pose=sapien.Pose()))
 
 

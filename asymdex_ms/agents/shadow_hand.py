@@ -15,7 +15,6 @@ Action layout of the default `pd_joint_pos` mode (27 numbers, absolute joint tar
 import numpy as np
 import sapien
 import torch
-
 from mani_skill.agents.base_agent import Keyframe
 from mani_skill.agents.registration import register_agent
 
@@ -29,13 +28,31 @@ COUPLING_RATIO = 0.00805 / 0.00705
 
 ROOT_JOINTS = ["root_x", "root_y", "root_z", "root_r1", "root_r2", "root_r3", "root_r4"]
 HAND_JOINTS = [
-    "WRJ1", "WRJ0",
-    "FFJ3", "FFJ2", "FFJ1", "FFJ0",
-    "MFJ3", "MFJ2", "MFJ1", "MFJ0",
-    "RFJ3", "RFJ2", "RFJ1", "RFJ0",
-    "LFJ4", "LFJ3", "LFJ2", "LFJ1", "LFJ0",
-    "THJ4", "THJ3", "THJ2", "THJ1", "THJ0",
-]  # fmt: skip
+    "WRJ1",
+    "WRJ0",
+    "FFJ3",
+    "FFJ2",
+    "FFJ1",
+    "FFJ0",
+    "MFJ3",
+    "MFJ2",
+    "MFJ1",
+    "MFJ0",
+    "RFJ3",
+    "RFJ2",
+    "RFJ1",
+    "RFJ0",
+    "LFJ4",
+    "LFJ3",
+    "LFJ2",
+    "LFJ1",
+    "LFJ0",
+    "THJ4",
+    "THJ3",
+    "THJ2",
+    "THJ1",
+    "THJ0",
+]
 COUPLED = {"FFJ0": "FFJ1", "MFJ0": "MFJ1", "RFJ0": "RFJ1", "LFJ0": "LFJ1"}
 ACTUATED_JOINTS = [j for j in HAND_JOINTS if j not in COUPLED]
 
@@ -57,9 +74,13 @@ class ShadowHand(HandAgent):
     tip_link_names = {name: name for name in ("fftip", "mftip", "rftip", "lftip", "thtip")}
     base_link_name, palm_link_name = "forearm", "palm"
     contact_link_names = [
-        "palm", "lfmetacarpal", "thproximal", "thmiddle", "thdistal",
+        "palm",
+        "lfmetacarpal",
+        "thproximal",
+        "thmiddle",
+        "thdistal",
         *(f"{f}{part}" for f in ("ff", "mf", "rf", "lf") for part in ("proximal", "middle", "distal")),
-    ]  # fmt: skip
+    ]
 
     # PD gains (force drives): (stiffness, damping, force limit) in N/m, N s/m, N or N m/rad, N m s/rad, N m.
     # The base carries ~5.5 kg (a 4 kg forearm, the hand, the floating-base links), ~0.4 kg m^2 about a horizontal

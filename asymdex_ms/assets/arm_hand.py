@@ -42,8 +42,12 @@ def ensure_arm_hand(hand: str, force: bool = False) -> Path:
         tree = compose(arm, hand_urdf, *HANDS[hand][1:])
         tree.write(folder / f"{name}.urdf", encoding="utf-8", xml_declaration=True)
 
-    manifest = {"generator": GENERATOR, "arm": str(arm), "hand": str(hand_urdf),
-                "hand_sha256": hashlib.sha256(hand_urdf.read_bytes()).hexdigest()}
+    manifest = {
+        "generator": GENERATOR,
+        "arm": str(arm),
+        "hand": str(hand_urdf),
+        "hand_sha256": hashlib.sha256(hand_urdf.read_bytes()).hexdigest(),
+    }
     return build_once(name, manifest, build, force, outputs=[f"{name}.urdf"]) / f"{name}.urdf"
 
 

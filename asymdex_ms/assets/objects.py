@@ -4,6 +4,7 @@ Each builder returns paths to a visual mesh and a collision file with one `o` gr
 convex part (SAPIEN loads them with ``add_multiple_convex_collisions_from_file``). Results are
 cached under ``cache_dir()/objects`` keyed by the shape parameters, since coacd takes seconds.
 """
+
 import hashlib
 import json
 

@@ -68,9 +68,13 @@ def mjcf_pose(elem) -> np.ndarray:
 
 def quat_to_matrix(q) -> np.ndarray:
     w, x, y, z = np.asarray(q) / np.linalg.norm(q)
-    return np.array([[1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
-                     [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
-                     [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)]])
+    return np.array(
+        [
+            [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
+            [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
+            [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
+        ]
+    )
 
 
 def axis_angle(axis, angle) -> np.ndarray:
@@ -111,7 +115,9 @@ def to_urdf(links: list[Link], name: str, mesh_dir: str, source: str) -> ET.Elem
         _origin(joint, link.origin)
         if link.joint_type != "fixed":
             ET.SubElement(joint, "axis", xyz=_fmt(*link.axis))
-            bounds = {} if link.joint_type == "continuous" else dict(lower=_fmt(link.limits[0]), upper=_fmt(link.limits[1]))
+            bounds = (
+                {} if link.joint_type == "continuous" else dict(lower=_fmt(link.limits[0]), upper=_fmt(link.limits[1]))
+            )
             ET.SubElement(joint, "limit", **bounds, effort=_fmt(link.effort), velocity=_fmt(link.velocity))
             ET.SubElement(joint, "dynamics", damping=_fmt(link.damping))
     tree = ET.ElementTree(robot)

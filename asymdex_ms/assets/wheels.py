@@ -56,13 +56,25 @@ def fetch_wheel(wheel: PinnedWheel) -> Path:
 
 
 def _download(wheel: PinnedWheel, folder: Path) -> Path:
-    cmd = [sys.executable, "-m", "pip", "download", "--no-deps", "--only-binary=:all:", "--disable-pip-version-check",
-           f"{wheel.name}=={wheel.version}", "-d", str(folder)]
+    cmd = [
+        sys.executable,
+        "-m",
+        "pip",
+        "download",
+        "--no-deps",
+        "--only-binary=:all:",
+        "--disable-pip-version-check",
+        f"{wheel.name}=={wheel.version}",
+        "-d",
+        str(folder),
+    ]
     result = subprocess.run(cmd, capture_output=True, text=True)
     found = list(folder.glob("*.whl"))
     if result.returncode != 0 or len(found) != 1:
-        raise WheelError(f"could not download {wheel.name}=={wheel.version} from PyPI "
-                         f"(`{' '.join(cmd)}` exited with {result.returncode}):\n{result.stderr[-2000:]}")
+        raise WheelError(
+            f"could not download {wheel.name}=={wheel.version} from PyPI "
+            f"(`{' '.join(cmd)}` exited with {result.returncode}):\n{result.stderr[-2000:]}"
+        )
     digest = hashlib.sha256(found[0].read_bytes()).hexdigest()
     if digest != wheel.sha256:
         raise WheelError(f"checksum mismatch for {found[0].name}: expected sha256 {wheel.sha256}, got {digest}")

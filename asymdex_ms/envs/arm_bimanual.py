@@ -13,6 +13,7 @@ What differs from the Shadow tasks lives here once:
 - a unit base action turns the base by 0.02 rad (1.2 rad/s at 60 Hz), within what the arm's joint velocity
   limits allow, and moves it by 0.01 m (0.6 m/s) as in the Shadow tasks.
 """
+
 import sapien
 
 from asymdex_ms.envs.bimanual import BimanualEnv
@@ -36,7 +37,9 @@ class ArmBimanualEnv(BimanualEnv):
 
     def __init__(self, *args, facilitating_hand: str = "ability", **kwargs):
         if facilitating_hand not in FACILITATING_HANDS:
-            raise ValueError(f"facilitating_hand {facilitating_hand!r} is not known; valid: {sorted(FACILITATING_HANDS)}")
+            raise ValueError(
+                f"facilitating_hand {facilitating_hand!r} is not known; valid: {sorted(FACILITATING_HANDS)}"
+            )
         if kwargs.get("robot_uids") is not None:
             raise ValueError("the arm tasks choose their robots; pick the facilitating hand with facilitating_hand=")
         self.facilitating_hand = facilitating_hand
@@ -50,7 +53,11 @@ class ArmBimanualEnv(BimanualEnv):
     @property
     def grasp_command(self) -> str:
         command = super().grasp_command
-        return command if self.facilitating_hand == "ability" else f"{command} --facilitating-hand {self.facilitating_hand}"
+        return (
+            command
+            if self.facilitating_hand == "ability"
+            else f"{command} --facilitating-hand {self.facilitating_hand}"
+        )
 
 
 def standing_on_palm(facilitating_hand: str, height: float, finger_curl=0.9, thumb_flex=0.8, offset_y=0.0) -> GraspSeed:
@@ -59,7 +66,9 @@ def standing_on_palm(facilitating_hand: str, height: float, finger_curl=0.9, thu
     ``finger_curl``, ``thumb_flex`` (rad) and ``offset_y`` (m, across the palm) tune the Ability hand's grasp."""
     if facilitating_hand == "ability":
         pose = [0.03 + height / 2, offset_y, 0.06, 0.7071068, 0.0, 0.7071068, 0.0]
-        close = dict(thumb_q1=-0.3, thumb_q2=thumb_flex, **{f"{f}_q1": finger_curl for f in ("index", "middle", "ring", "pinky")})
+        close = dict(
+            thumb_q1=-0.3, thumb_q2=thumb_flex, **{f"{f}_q1": finger_curl for f in ("index", "middle", "ring", "pinky")}
+        )
     else:
         pose = [0.015 + height / 2, 0.0, 0.07, 0.7071068, 0.0, 0.7071068, 0.0]
         close = {f"joint_{i}.0": 1.2 for i in (1, 5, 9)} | {"joint_12.0": 0.3}

@@ -28,6 +28,7 @@ reward. Everything else lives here once:
   grasping hands' joints and objects, act on their fingers, bases lifted by a script); ``hand_over`` switches
   to the interaction phase mid-episode (the two-stage runner).
 """
+
 import inspect
 from dataclasses import dataclass
 
@@ -35,7 +36,6 @@ import gymnasium as gym
 import numpy as np
 import sapien
 import torch
-
 from mani_skill.envs.sapien_env import BaseEnv
 from mani_skill.sensors.camera import CameraConfig
 from mani_skill.utils import common, sapien_utils
@@ -46,11 +46,16 @@ from mani_skill.utils.structs.pose import Pose
 from mani_skill.utils.structs.types import GPUMemoryConfig, SimConfig
 
 from asymdex_ms.envs import se3, spaces
-from asymdex_ms.envs.spaces import POSE, ROLES, Component
 from asymdex_ms.envs.building import place_at_rest
-from asymdex_ms.envs.randomization import ACTION_NOISE, FrictionRandomization, add_observation_noise, draw_observation_noise
 from asymdex_ms.envs.grasps import load_grasps
+from asymdex_ms.envs.randomization import (
+    ACTION_NOISE,
+    FrictionRandomization,
+    add_observation_noise,
+    draw_observation_noise,
+)
 from asymdex_ms.envs.relative_control import relative_pose, split_relative_command
+from asymdex_ms.envs.spaces import POSE, ROLES, Component
 from asymdex_ms.grasp.phase import ACQUISITION_BUFFERS, GraspPhase
 
 # What a base command (world or Eq. 1) moves, the kwarg ``base_targets``: the previous base target ("target", as
@@ -107,9 +112,13 @@ class BimanualEnv(GraspPhase, BaseEnv):
     ):
         _check_kwargs(type(self), kwargs)
         if robot_uids is not None and _as_tuple(robot_uids) not in [_as_tuple(r) for r in self.SUPPORTED_ROBOTS]:
-            raise ValueError(f"{type(self).__name__} does not support robot_uids={robot_uids!r}; valid: {self.SUPPORTED_ROBOTS}")
+            raise ValueError(
+                f"{type(self).__name__} does not support robot_uids={robot_uids!r}; valid: {self.SUPPORTED_ROBOTS}"
+            )
         self._configure_acquisition(start, phase, grasp_roles)
-        chosen = dict(observation_noise=observation_noise, action_noise=action_noise, randomize_friction=randomize_friction)
+        chosen = dict(
+            observation_noise=observation_noise, action_noise=action_noise, randomize_friction=randomize_friction
+        )
         for name, value in chosen.items():
             setattr(self, name, self.randomization_defaults[name] if value is None else as_bool(name, value))
         self._noise_seed, self._noise_generator = None, None
@@ -120,7 +129,9 @@ class BimanualEnv(GraspPhase, BaseEnv):
             )
         self.space = spaces.get_space(space)
         if not 0.0 <= float(alpha) <= 1.0:
-            raise ValueError(f"alpha must be in [0, 1] (1: only the dominant hand moves, 0: only the facilitating hand), got {alpha}")
+            raise ValueError(
+                f"alpha must be in [0, 1] (1: only the dominant hand moves, 0: only the facilitating hand), got {alpha}"
+            )
         self.alpha = float(alpha)
         if base_targets not in BASE_TARGETS:
             raise ValueError(f"base_targets {base_targets!r} is not known; valid: {list(BASE_TARGETS)}")
@@ -212,7 +223,9 @@ class BimanualEnv(GraspPhase, BaseEnv):
         self._load_objects(options)
         if self.randomize_friction:  # before the GPU sim is set up, which fixes each shape's material
             hands = [link for role in ROLES for link in self._role(role).robot.links]
-            self._friction = FrictionRandomization(dict(object=self.object_bodies(), hand=hands), self.num_envs, self.device)
+            self._friction = FrictionRandomization(
+                dict(object=self.object_bodies(), hand=hands), self.num_envs, self.device
+            )
 
     def _load_objects(self, options: dict):
         """Build the task's objects and set ``dominant_object`` / ``facilitating_object``."""
@@ -256,7 +269,8 @@ class BimanualEnv(GraspPhase, BaseEnv):
             self._place_contents(env_idx)
 
     def _set_hand(self, role: str, env_idx: torch.Tensor, qpos: dict, targets: dict):
-        """Put a hand at its base target with hand joints ``qpos``, at rest, finger targets ``targets`` (0 if absent)."""
+        """Put a hand at its base target with hand joints ``qpos``, at rest, finger targets ``targets`` (0 if
+        absent)."""
         agent, b = self._role(role), len(env_idx)
         hand_qpos = torch.tensor([qpos[j] for j in agent.hand_joint_names], device=self.device)
         agent.robot.set_qpos(agent.compose_qpos(self._base_joint_target[role][env_idx], hand_qpos.expand(b, -1)))
@@ -291,9 +305,13 @@ class BimanualEnv(GraspPhase, BaseEnv):
         takes = f"({n}, {d})" + (f" or ({d},)" if n == 1 else "")
         where = f"space {self.space.name!r}" if self.phase == "interact" else "the grasp phase"
         try:
-            action = action.detach() if torch.is_tensor(action) else torch.as_tensor(np.asarray(action, dtype=np.float32))
+            action = (
+                action.detach() if torch.is_tensor(action) else torch.as_tensor(np.asarray(action, dtype=np.float32))
+            )
         except (TypeError, ValueError) as error:
-            raise ValueError(f"the action must be an array of shape {takes} ({where}); got {type(action).__name__}: {error}") from None
+            raise ValueError(
+                f"the action must be an array of shape {takes} ({where}); got {type(action).__name__}: {error}"
+            ) from None
         action = action.to(device=self.device, dtype=torch.float32)
         if tuple(action.shape) == (d,) and n == 1:
             action = action.unsqueeze(0)
@@ -350,7 +368,9 @@ class BimanualEnv(GraspPhase, BaseEnv):
         for uid, role in zip(self.agent.agents_dict, ROLES):
             agent = self._role(role)
             self._base_target[role], self._blocked[role] = self._bounded_lead(role, *self._base_target[role])
-            root, p, q, self._unreachable[role] = agent.track_base(self._base_joint_target[role], *self._base_target[role])
+            root, p, q, self._unreachable[role] = agent.track_base(
+                self._base_joint_target[role], *self._base_target[role]
+            )
             self._base_joint_target[role], self._base_target[role] = root, (p, q)
             agent_action[uid] = agent.controller_action(root, self._finger_target[role])
         super()._step_action(agent_action)
@@ -371,7 +391,9 @@ class BimanualEnv(GraspPhase, BaseEnv):
         if not blocked.any():
             return (p, q), blocked
         p = torch.where(distance > max_p, base_p + lead * (max_p / distance.clamp_min(max_p)), p)
-        bounded_q = se3.quaternion_multiply(se3.axis_angle_to_quaternion(turn * (max_r / angle.clamp_min(max_r))), base_q)
+        bounded_q = se3.quaternion_multiply(
+            se3.axis_angle_to_quaternion(turn * (max_r / angle.clamp_min(max_r))), base_q
+        )
         return (p, torch.where(angle > max_r, bounded_q, q)), blocked
 
     def _after_step(self):
@@ -402,7 +424,10 @@ class BimanualEnv(GraspPhase, BaseEnv):
         """A partial reset's env indices as a tensor, or a ValueError before anything is reset."""
         idx = env_idx if torch.is_tensor(env_idx) else torch.as_tensor(np.asarray(env_idx))
         if idx.ndim != 1 or idx.numel() == 0 or idx.is_floating_point() or idx.dtype == torch.bool:
-            raise ValueError(f"options['env_idx'] must be a non-empty 1-d list of env indices in [0, {self.num_envs}), got {env_idx!r}")
+            raise ValueError(
+                f"options['env_idx'] must be a non-empty 1-d list of env indices in [0, {self.num_envs}),"
+                f" got {env_idx!r}"
+            )
         if idx.min() < 0 or idx.max() >= self.num_envs:
             raise ValueError(f"options['env_idx'] holds indices outside [0, {self.num_envs}): {idx.tolist()}")
         return idx.to(device=self.device, dtype=torch.long)
@@ -556,7 +581,9 @@ class BimanualEnv(GraspPhase, BaseEnv):
             **{name: _rows(getattr(self, name)) for name in self._saved_buffers()},
         )
         if self._observation_noise:
-            state["task"]["observation_noise"] = {name: noise.clone() for name, noise in self._observation_noise.items()}
+            state["task"]["observation_noise"] = {
+                name: noise.clone() for name, noise in self._observation_noise.items()
+            }
         if self.randomize_friction:
             state["task"]["friction"] = self._friction.friction.clone()
         return state
@@ -605,8 +632,10 @@ class BimanualEnv(GraspPhase, BaseEnv):
             if isinstance(reference, dict):
                 if not isinstance(value, dict) or set(value) != set(reference):
                     keys = sorted(value) if isinstance(value, dict) else type(value).__name__
-                    raise ValueError(f"state{path} does not fit {type(self).__name__} (space {self.space.name!r}): "
-                                     f"it has {keys}, this env has {sorted(reference)}")  # fmt: skip
+                    raise ValueError(
+                        f"state{path} does not fit {type(self).__name__} (space {self.space.name!r}): "
+                        f"it has {keys}, this env has {sorted(reference)}"
+                    )
                 return {k: check(value[k], reference[k], f"{path}/{k}") for k in reference}
             t = value.detach() if torch.is_tensor(value) else torch.as_tensor(np.asarray(value))
             t = t.to(self.device)
@@ -615,8 +644,10 @@ class BimanualEnv(GraspPhase, BaseEnv):
             if t.numel() == rows * per_env and (rows == 1 or (t.ndim >= 1 and len(t) == rows)):
                 t = t.reshape(shape)  # one env's row unbatched, or the same numbers per env laid out as (N,) / (N, k)
             if tuple(t.shape) != shape:
-                raise ValueError(f"state{path} has shape {tuple(t.shape)}; {type(self).__name__} (space "
-                                 f"{self.space.name!r}) takes {shape}")  # fmt: skip
+                raise ValueError(
+                    f"state{path} has shape {tuple(t.shape)}; {type(self).__name__} (space "
+                    f"{self.space.name!r}) takes {shape}"
+                )
             if t.is_floating_point() and not torch.isfinite(t).all():
                 raise ValueError(f"state{path} holds NaN or infinite values")
             return t.to(reference.dtype)

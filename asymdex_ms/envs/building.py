@@ -1,8 +1,8 @@
 """Scene-building pieces that several tasks share: a mesh object with concave collision, a passive joint
 held in its seat by a detent, and putting an object somewhere at rest."""
+
 import sapien
 import torch
-
 from mani_skill.utils.structs.actor import Actor
 from mani_skill.utils.structs.articulation_joint import ArticulationJoint
 from mani_skill.utils.structs.link import Link

@@ -1,7 +1,7 @@
 """The grasps that hold each task's objects when an episode starts, and how they are made.
 
-A task gives a ``GraspSeed`` for each role that holds its object at reset: where its object is put against the open hand and the finger
-targets that close the hand. ``synthesize`` simulates the closing (object weightless, so it is
+A task gives a ``GraspSeed`` for each role that holds its object at reset: where its object is put against the
+open hand and the finger targets that close the hand. ``synthesize`` simulates the closing (object weightless, so it is
 not dropped before the fingers meet it), lets gravity act, and stores the settled state: hand
 joint positions, finger targets and the object's pose in the hand base frame. Resets start from
 that state, so a grasp is in contact equilibrium from the first step and holds by friction alone.
@@ -10,6 +10,7 @@ Stored next to the task files: ``tasks/grasps/<task module>.json`` (``<task modu
 task with ``facilitating_hand="allegro"``). Regenerate with
 ``python -m asymdex_ms.envs.grasps --env-id BlockInCup-v1`` after changing a hand or an object.
 """
+
 import json
 from contextlib import contextmanager
 from dataclasses import asdict, dataclass
@@ -21,10 +22,21 @@ GRASP_DIR = Path(__file__).parent / "tasks" / "grasps"
 
 # Closing targets of a Shadow-hand power grasp (rad); joints not named stay at 0.
 POWER_GRASP = dict(
-    FFJ2=1.3, FFJ1=1.2, MFJ2=1.3, MFJ1=1.2, RFJ2=1.3, RFJ1=1.2,
-    LFJ4=0.3, LFJ2=1.3, LFJ1=1.2,
-    THJ4=1.0, THJ3=1.1, THJ2=0.1, THJ1=0.4, THJ0=-0.6,
-)  # fmt: skip
+    FFJ2=1.3,
+    FFJ1=1.2,
+    MFJ2=1.3,
+    MFJ1=1.2,
+    RFJ2=1.3,
+    RFJ1=1.2,
+    LFJ4=0.3,
+    LFJ2=1.3,
+    LFJ1=1.2,
+    THJ4=1.0,
+    THJ3=1.1,
+    THJ2=0.1,
+    THJ1=0.4,
+    THJ0=-0.6,
+)
 
 
 @dataclass
@@ -127,4 +139,9 @@ def synthesize(
 if __name__ == "__main__":
     from asymdex_ms import cli
 
-    cli.run(lambda path: print("wrote", path), synthesize, prog="python -m asymdex_ms.envs.grasps", description=synthesize.__doc__)
+    cli.run(
+        lambda path: print("wrote", path),
+        synthesize,
+        prog="python -m asymdex_ms.envs.grasps",
+        description=synthesize.__doc__,
+    )

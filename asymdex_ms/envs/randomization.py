@@ -35,7 +35,9 @@ def draw_observation_noise(kind: str, n: int, size: int, generator: torch.Genera
     if kind == "joints":
         return randn(OBSERVATION_NOISE["hand_joints"], size)
     if kind == "hand_pose":
-        return torch.cat([randn(OBSERVATION_NOISE["hand_position"], 3), randn(OBSERVATION_NOISE["hand_orientation"], 4)], -1)
+        return torch.cat(
+            [randn(OBSERVATION_NOISE["hand_position"], 3), randn(OBSERVATION_NOISE["hand_orientation"], 4)], -1
+        )
     if kind == "object_pose":
         return torch.cat([randn(OBSERVATION_NOISE["object_position"], 3), zeros(4)], -1)
     if kind == "grasp":
@@ -55,8 +57,12 @@ def add_observation_noise(kind: str, value: torch.Tensor, noise: torch.Tensor) -
 
 def _components(body):
     """The per-env PhysX bodies of an actor or a link (ManiSkill keeps one per parallel env)."""
-    return [obj if isinstance(obj, physx.PhysxRigidBaseComponent) else obj.find_component_by_type(physx.PhysxRigidBaseComponent)
-            for obj in body._objs]
+    return [
+        obj
+        if isinstance(obj, physx.PhysxRigidBaseComponent)
+        else obj.find_component_by_type(physx.PhysxRigidBaseComponent)
+        for obj in body._objs
+    ]
 
 
 class FrictionRandomization:

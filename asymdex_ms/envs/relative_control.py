@@ -14,6 +14,7 @@ W**(alpha-1)^-1 * W**alpha = W, the relative pose reaches xi_r_hat exactly for e
 alpha only decides which hand does the moving (1: only the dominant hand, 0: only the
 facilitating hand).
 """
+
 import torch
 
 from asymdex_ms.envs import se3
@@ -24,9 +25,7 @@ def relative_pose(frame_p, frame_q, p, q):
     return se3.pose_mul(*se3.pose_inv(frame_p, frame_q), p, q)
 
 
-def split_relative_command(
-    P_f: tuple, xi_d: tuple, delta_p: torch.Tensor, delta_rot: torch.Tensor, alpha: float
-):
+def split_relative_command(P_f: tuple, xi_d: tuple, delta_p: torch.Tensor, delta_rot: torch.Tensor, alpha: float):
     """World displacements (W_d, W_f) of the two hand bases for a relative command.
 
     Args:

@@ -5,6 +5,7 @@ difference of two poses (no Euler-angle subtraction) and let a displacement be s
 These run every control step, so each is a handful of tensor ops: the quaternion product and the
 quaternion -> matrix map are products with constant tensors.
 """
+
 import torch
 
 
@@ -30,8 +31,10 @@ def _rotation_basis() -> torch.Tensor:
             f[b] = 1
             # R(q) = (w^2 - |u|^2) I + 2 u u^T + 2 w [u]x, bilinear in q
             w1, u1, w2, u2 = e[0], e[1:], f[0], f[1:]
-            C[a, b] = (w1 * w2 - u1 @ u2) * torch.eye(3) + (torch.outer(u1, u2) + torch.outer(u2, u1)) + (
-                w1 * skew(u2[None])[0] + w2 * skew(u1[None])[0]
+            C[a, b] = (
+                (w1 * w2 - u1 @ u2) * torch.eye(3)
+                + (torch.outer(u1, u2) + torch.outer(u2, u1))
+                + (w1 * skew(u2[None])[0] + w2 * skew(u1[None])[0])
             )
     return C
 
@@ -39,9 +42,7 @@ def _rotation_basis() -> torch.Tensor:
 def skew(w: torch.Tensor) -> torch.Tensor:
     """(N, 3) -> (N, 3, 3) cross-product matrices."""
     z = torch.zeros_like(w[:, 0])
-    return torch.stack(
-        [z, -w[:, 2], w[:, 1], w[:, 2], z, -w[:, 0], -w[:, 1], w[:, 0], z], dim=-1
-    ).view(-1, 3, 3)
+    return torch.stack([z, -w[:, 2], w[:, 1], w[:, 2], z, -w[:, 0], -w[:, 1], w[:, 0], z], dim=-1).view(-1, 3, 3)
 
 
 _H = _hamilton()

@@ -13,6 +13,7 @@ A space is two ordered lists of named components. The env computes every compone
 the space picks and orders them, so the flat ``state`` observation is the concatenation of the
 ``state_dict`` entries in the order listed here.
 """
+
 from dataclasses import dataclass
 from typing import Callable, Optional
 
@@ -59,9 +60,14 @@ SPACES = {
             "sym",
             "Sym",
             observation=(
-                "dominant_qpos", "dominant_qvel", "dominant_base",
-                "facilitating_qpos", "facilitating_qvel", "facilitating_base",
-                "dominant_object", "facilitating_object",
+                "dominant_qpos",
+                "dominant_qvel",
+                "dominant_base",
+                "facilitating_qpos",
+                "facilitating_qvel",
+                "facilitating_base",
+                "dominant_object",
+                "facilitating_object",
             ),
             action=("dominant_fingers", "dominant_base", "facilitating_fingers", "facilitating_base"),
         ),
@@ -69,8 +75,12 @@ SPACES = {
             "asym",
             "Asym-w/o-rel",
             observation=(
-                "dominant_qpos", "dominant_qvel", "dominant_base", "facilitating_base",
-                "dominant_object", "facilitating_object",
+                "dominant_qpos",
+                "dominant_qvel",
+                "dominant_base",
+                "facilitating_base",
+                "dominant_object",
+                "facilitating_object",
             ),
             action=("dominant_fingers", "dominant_base", "facilitating_base"),
         ),
@@ -78,8 +88,12 @@ SPACES = {
             "rel",
             "Rel-w/o-asym",
             observation=(
-                "dominant_qpos", "dominant_qvel", "facilitating_qpos", "facilitating_qvel",
-                "dominant_base_in_P_f", "dominant_object_in_P_f",
+                "dominant_qpos",
+                "dominant_qvel",
+                "facilitating_qpos",
+                "facilitating_qvel",
+                "dominant_base_in_P_f",
+                "dominant_object_in_P_f",
                 "facilitating_object_in_facilitating_base",
             ),
             action=("dominant_fingers", "facilitating_fingers", "relative_base"),

@@ -1,5 +1,6 @@
 """What the grasp phase adds to a task (Appendix B): the table, the scripted lift of the hand base, the
 grasp reward, and the firm-grasp test that hands an object over to the interaction policy."""
+
 from dataclasses import dataclass
 
 import sapien

@@ -6,6 +6,7 @@ object are observed, its finger targets are the action, a script lifts its base 
 phase starts, and the reward is R_rel_pos + R_rel_rot. ``hand_over()`` switches to the task's own space
 mid-episode (the two-stage runner, once ``grasp_firm`` says the grasps hold) until the next reset.
 """
+
 import gymnasium as gym
 import numpy as np
 import torch
@@ -24,9 +25,14 @@ STARTS = ("in_hand", "table")
 PHASES = ("interact", "grasp")
 # the grasp phase's per-episode tensors (per role, in ROLES order), saved with the state
 ACQUISITION_BUFFERS = (
-    "_lift_start", "_lift_path", "_lift_step", "_object_rest_z", "_object_in_hand_start", "_object_in_hand_reference",
+    "_lift_start",
+    "_lift_path",
+    "_lift_step",
+    "_object_rest_z",
+    "_object_in_hand_start",
+    "_object_in_hand_reference",
     "_steady_steps",
-)  # fmt: skip
+)
 
 
 class GraspPhase:

@@ -12,6 +12,7 @@ One file per task, ``annotations/<task module>.json``: role -> {object_in_base, 
 
 ``python -m asymdex_ms.grasp.show --env-id BlockInCup-v1`` renders an image per annotation.
 """
+
 import json
 from dataclasses import dataclass
 from pathlib import Path

@@ -7,6 +7,7 @@ on ``--seeds`` episodes. Candidates rank by the number of firm grasps, then by t
 best is written to ``--out``: copy it into ``annotations/<task>.json`` and look at it with ``asymdex_ms.grasp.show``.
 Candidate 0 is the starting annotation itself, so the search never returns anything worse.
 """
+
 import json
 from dataclasses import asdict, dataclass, replace
 from pathlib import Path

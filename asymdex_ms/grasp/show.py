@@ -4,6 +4,7 @@ For each annotated hand, one image: the pre-grasp on the table (left) and the en
 lift (right, ``pregrasp.close_and_lift``), with the firm-grasp test's verdict printed. Edit
 ``asymdex_ms/grasp/annotations/<task>.json`` and rerun to check an annotation of your own.
 """
+
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -52,8 +53,15 @@ def show(args: Args) -> list:
         raise cli.UserError(f"{args.env_id} has no tabletop start (no pre-grasp annotations)")
     cli.check_can_make_dir(args.out_dir)
     for role in roles:
-        env = gym.make(args.env_id, start="table", phase="grasp", grasp_roles=role, num_envs=1,
-                       render_mode="rgb_array", human_render_camera_configs=dict(width=512, height=512))  # fmt: skip
+        env = gym.make(
+            args.env_id,
+            start="table",
+            phase="grasp",
+            grasp_roles=role,
+            num_envs=1,
+            render_mode="rgb_array",
+            human_render_camera_configs=dict(width=512, height=512),
+        )
         env.reset(seed=args.seed)
         before = _render_at(env, role)
         firm = bool(close_and_lift(env)[0, 0])

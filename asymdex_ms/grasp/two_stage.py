@@ -23,6 +23,7 @@ evaluated on its own env (success at any step of ``GRASP_STEPS`` + the task's le
     python -m asymdex_ms.grasp.two_stage train --config baselines/two_stage/BottleCap-v1.json --method asymdex
     python -m asymdex_ms.grasp.two_stage evaluate --run runs/two_stage/BottleCap-v1__asymdex__1
 """
+
 import json
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -142,22 +143,39 @@ def train(cfg: Train) -> Path:
     for stage in stages:
         stage_dir = run_dir / stage.name
         args = ppo.Args(
-            env_id=config["env_id"], space=stage.space or "asymdex", env_kwargs=stage.env_kwargs,
-            total_timesteps=stage.timesteps, num_envs=num_envs, num_steps=cfg.num_steps, seed=cfg.seed,
-            exp_name=stage.name, runs_dir=str(run_dir), **stage.ppo,
-        )  # fmt: skip
+            env_id=config["env_id"],
+            space=stage.space or "asymdex",
+            env_kwargs=stage.env_kwargs,
+            total_timesteps=stage.timesteps,
+            num_envs=num_envs,
+            num_steps=cfg.num_steps,
+            seed=cfg.seed,
+            exp_name=stage.name,
+            runs_dir=str(run_dir),
+            **stage.ppo,
+        )
         latest = stage_dir / "checkpoints" / "latest.pt"
         done = latest.exists() and ppo.load_checkpoint(latest)["global_step"] >= stage.timesteps
         if not done:  # an interrupted stage raises cli.Interrupted here, and the same command resumes it
             ppo.train(ppo.Args(resume=str(stage_dir), total_timesteps=stage.timesteps) if latest.exists() else args)
         trained = ppo.load_checkpoint(latest)["global_step"]
-        record["stages"].append(dict(name=stage.name, kind=stage.kind, space=stage.space, env_kwargs=stage.env_kwargs,
-                                     planned_steps=stage.timesteps, trained_steps=trained))  # fmt: skip
+        record["stages"].append(
+            dict(
+                name=stage.name,
+                kind=stage.kind,
+                space=stage.space,
+                env_kwargs=stage.env_kwargs,
+                planned_steps=stage.timesteps,
+                trained_steps=trained,
+            )
+        )
         (run_dir / "stages.json").write_text(json.dumps(record, indent=1))
     return run_dir
 
 
-def run_pipeline(env_id: str, grasp_agents: dict, interaction_agent, interaction_kwargs: dict, episodes: int, seed: int):
+def run_pipeline(
+    env_id: str, grasp_agents: dict, interaction_agent, interaction_kwargs: dict, episodes: int, seed: int
+):
     """Episodes from the table: grasp policies, the firm-grasp switch, then the interaction policy (CPU sim,
     one env; ``interaction_kwargs``: the env kwargs the interaction policy trained with, e.g. its space).
     Returns the grasp (switch) rate, the pipeline success rate and its standard error."""
@@ -169,8 +187,10 @@ def run_pipeline(env_id: str, grasp_agents: dict, interaction_agent, interaction
     u.reset(seed=seed)
     u.hand_over()  # check, before any episode, that the interaction policy fits the interaction phase
     if u.get_obs().shape[-1] != interaction_agent.obs_rms.mean.shape[0]:
-        raise ValueError(f"the interaction policy takes {interaction_agent.obs_rms.mean.shape[0]} observations; "
-                         f"{env_id} with {interaction_kwargs} gives {u.get_obs().shape[-1]}")  # fmt: skip
+        raise ValueError(
+            f"the interaction policy takes {interaction_agent.obs_rms.mean.shape[0]} observations; "
+            f"{env_id} with {interaction_kwargs} gives {u.get_obs().shape[-1]}"
+        )
     task_steps = gym.spec(env_id).max_episode_steps
     switched, succeeded = [], []
     for episode in range(episodes):

@@ -5,6 +5,7 @@ action, in the ``asymdex`` space at the default alpha and randomization. Each is
 (after every ``env.reset``) and ``act(env) -> action`` (batched over the env's ``num_envs``), listed in
 ``SOLUTIONS`` by env id. ``python -m asymdex_ms.solve`` runs them and records demonstrations.
 """
+
 from asymdex_ms.solutions.block_in_cup import BlockInCupSolution
 from asymdex_ms.solutions.bottle_cap import BottleCapSolution
 from asymdex_ms.solutions.stack import StackSolution

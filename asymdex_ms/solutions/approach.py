@@ -1,5 +1,6 @@
 """What the solutions share: a point's place in P_f, the flat action that steers there, and (for the cup tasks)
 steering an object to a point above a cup's mouth."""
+
 import torch
 
 from asymdex_ms.envs import se3
@@ -29,6 +30,11 @@ def finger_action(u, goal: torch.Tensor) -> torch.Tensor:
 def asymdex_action(u, fingers: torch.Tensor, move: torch.Tensor, turn: torch.Tensor) -> torch.Tensor:
     """The flat action of the asymdex space: the finger action (N, k), then the relative base command, a move (m)
     and a turn (rad, a rotation vector) of the dominant base in P_f; each part clipped to what one step allows."""
-    return torch.cat([
-        fingers.clamp(-1, 1), (move / u.base_position_scale).clamp(-1, 1), (turn / u.base_rotation_scale).clamp(-1, 1),
-    ], dim=-1)  # fmt: skip
+    return torch.cat(
+        [
+            fingers.clamp(-1, 1),
+            (move / u.base_position_scale).clamp(-1, 1),
+            (turn / u.base_rotation_scale).clamp(-1, 1),
+        ],
+        dim=-1,
+    )

@@ -6,6 +6,7 @@ rising first: ``approach.rising_first``). The hand keeps its orientation relativ
 dominant fingers open at 0.03 rad per step and the block drops in (opened at the full 0.1 rad per step, they fling
 the block sideways: 2/10 on seeds 0-9).
 """
+
 import torch
 
 from asymdex_ms.envs import se3

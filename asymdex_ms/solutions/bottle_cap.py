@@ -7,6 +7,7 @@ fingers straight and the index and middle fingers spread; it slides the fingers 
 between their distal phalanges, closes them sideways (the abduction joints FFJ3, MFJ3 squeeze the cap) and pulls
 the cap off along the bottle axis. The grip holds the cap by friction between two fingers: a grasp, not a push.
 """
+
 import torch
 
 from asymdex_ms.envs import se3
@@ -30,7 +31,10 @@ class BottleCapSolution:
         self.fingers = torch.stack([posture(SPREAD), posture(SPREAD), posture(SQUEEZE_SHUT), posture(SQUEEZE_SHUT)])
         self.grip = torch.tensor([GRIP_POINT], device=u.device)
         axis = torch.tensor([0.0, 0.0, 1.0], device=u.device)
-        self.goals = torch.tensor([0.0, 0.0, u.cap_seat], device=u.device) + torch.tensor(GOAL_ALONG_AXIS, device=u.device)[:, None] * axis
+        self.goals = (
+            torch.tensor([0.0, 0.0, u.cap_seat], device=u.device)
+            + torch.tensor(GOAL_ALONG_AXIS, device=u.device)[:, None] * axis
+        )
 
     def reset(self, env):
         """Plan the grip orientation in P_f: the palm facing the cap's end face (the base's y along the bottle
@@ -39,7 +43,9 @@ class BottleCapSolution:
         u = env.unwrapped
         n, P_f = u.num_envs, u.facilitating_object.pose
         axis = torch.tensor([0.0, 0.0, 1.0], device=u.device).expand(n, 3)
-        up = se3.quaternion_apply(se3.quaternion_invert(P_f.q), torch.tensor([[0.0, 0.0, 1.0]], device=u.device).expand(n, 3))
+        up = se3.quaternion_apply(
+            se3.quaternion_invert(P_f.q), torch.tensor([[0.0, 0.0, 1.0]], device=u.device).expand(n, 3)
+        )
         up = up - (up * axis).sum(-1, keepdim=True) * axis
         up = up / up.norm(dim=-1, keepdim=True)
         R = torch.stack([torch.linalg.cross(axis, up), axis, up], dim=-1)
@@ -60,11 +66,13 @@ class BottleCapSolution:
     def _advance(self, position_error, rotation_error):
         """Next phase: aligned (1 cm, 0.05 rad; at most 50 steps), inserted (4 mm; at most 15), squeezed (6 steps)."""
         self.since += 1
-        done = torch.stack([
-            ((position_error < 0.01) & (rotation_error < 0.05)) | (self.since > 50),
-            (position_error < 0.004) | (self.since > 15),
-            self.since >= 6,
-            torch.zeros_like(self.since, dtype=torch.bool),
-        ])[self.phase, torch.arange(len(self.phase), device=self.phase.device)]  # fmt: skip
+        done = torch.stack(
+            [
+                ((position_error < 0.01) & (rotation_error < 0.05)) | (self.since > 50),
+                (position_error < 0.004) | (self.since > 15),
+                self.since >= 6,
+                torch.zeros_like(self.since, dtype=torch.bool),
+            ]
+        )[self.phase, torch.arange(len(self.phase), device=self.phase.device)]
         self.phase = self.phase + done.long()
         self.since = torch.where(done, 0, self.since)

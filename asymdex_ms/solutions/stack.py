@@ -6,6 +6,7 @@ the rim (rising first near the cup), then down the axis until it rests nested. T
 in the grip and swings: the steering damps its measured velocity (seeds 0-9: 6/10 without damping, the cup
 circling over the mouth; 9/10 with it).
 """
+
 import torch
 
 from asymdex_ms.envs import se3

@@ -7,6 +7,7 @@ is bent) stands off in front of the rocker's raised end, then goes in along the 
 to where it puts the fingertip, rather than the measured fingertip itself, keeps the turn and the move apart: the
 fingertip is ~0.45 m from the base, and chasing it with both turned them into an oscillation.
 """
+
 import torch
 
 from asymdex_ms.envs import se3
@@ -57,7 +58,9 @@ class SwitchSolution:
         position_error = tip_goal - se3.quaternion_apply(self.q_goal, tip_in_base) - p_rel
         rotation_error = se3.rotation_error(self.q_goal, q_rel)
         self._advance(position_error.norm(dim=-1), rotation_error.norm(dim=-1))
-        return asymdex_action(u, finger_action(u, self.fingers), POSITION_GAIN * position_error, TURN_GAIN * rotation_error)
+        return asymdex_action(
+            u, finger_action(u, self.fingers), POSITION_GAIN * position_error, TURN_GAIN * rotation_error
+        )
 
     def _advance(self, position_error, rotation_error):
         """Press once the fingertip stands in front of the raised end (5 mm, 0.05 rad; at most 60 steps)."""

@@ -9,6 +9,7 @@ again. The wrist cannot do it: a relative turn is capped at 0.02 rad per step (t
 300-step episode, less than the 3 pi the task asks. The fingers turn at 0.1 rad per step; a stroke turns the lid
 about 2 rad in 28 steps (seeds 0-19: 4-5 strokes after 35-44 steps of aligning; the wrist turns < 0.06 rad).
 """
+
 import torch
 
 from asymdex_ms.envs import se3
@@ -31,15 +32,28 @@ class TwistLidSolution:
         names = u.dominant.action_joint_names
 
         def posture(abduction: float, mcp: float) -> list:
-            joints = {"joint_4.0": abduction, "joint_5.0": mcp, "joint_6.0": FLEX["PIP"], "joint_7.0": FLEX["DIP"],
-                      "joint_1.0": -0.15, "joint_9.0": -0.15, "joint_12.0": 0.3}  # fmt: skip
+            joints = {
+                "joint_4.0": abduction,
+                "joint_5.0": mcp,
+                "joint_6.0": FLEX["PIP"],
+                "joint_7.0": FLEX["DIP"],
+                "joint_1.0": -0.15,
+                "joint_9.0": -0.15,
+                "joint_12.0": 0.3,
+            }
             return [joints.get(n, 0.0) for n in names]
 
         # per phase: aligning with the tip down (no sweep), back in the air, pressed, swept across, lifted
-        self.fingers = torch.tensor([
-            posture(0.0, FLEX["MCP"]), posture(-SWEEP_ANGLE, LIFTED_MCP), posture(-SWEEP_ANGLE, FLEX["MCP"]),
-            posture(SWEEP_ANGLE, FLEX["MCP"]), posture(SWEEP_ANGLE, LIFTED_MCP),
-        ], device=u.device)  # fmt: skip
+        self.fingers = torch.tensor(
+            [
+                posture(0.0, FLEX["MCP"]),
+                posture(-SWEEP_ANGLE, LIFTED_MCP),
+                posture(-SWEEP_ANGLE, FLEX["MCP"]),
+                posture(SWEEP_ANGLE, FLEX["MCP"]),
+                posture(SWEEP_ANGLE, LIFTED_MCP),
+            ],
+            device=u.device,
+        )
         self.stroke_steps = torch.tensor(STROKE_STEPS, device=u.device)
         self.lid_top = u.jar_half_height + 2 * u.lid_half_height
 

@@ -1,11 +1,10 @@
 import sapien
 import torch
-
 from mani_skill.utils.building import actors
 from mani_skill.utils.registration import register_env
 
 from asymdex_ms.assets import objects
-from asymdex_ms.envs.bimanual import BimanualEnv, hand_orientation, HandStart, world_point
+from asymdex_ms.envs.bimanual import BimanualEnv, HandStart, hand_orientation, world_point
 from asymdex_ms.envs.building import mesh_actor
 from asymdex_ms.envs.grasps import GraspSeed
 from asymdex_ms.envs.tasks.common import CUP_ON_PALM, CUP_UPRIGHT_START, SHADOW_CUP
@@ -89,8 +88,20 @@ class BlockInCupEnv(BimanualEnv):
             # the block against the palm, proximal phalanges folded under it, the thumb across it
             object_in_base=[0.0, -0.032, 0.338, 1.0, 0.0, 0.0, 0.0],
             close=dict(
-                FFJ2=1.57, FFJ1=1.1, MFJ2=1.57, MFJ1=1.1, RFJ2=1.57, RFJ1=1.1, LFJ4=0.3, LFJ2=1.57, LFJ1=1.1,
-                THJ4=1.2, THJ3=1.2, THJ2=0.2, THJ1=0.5, THJ0=-0.3,
+                FFJ2=1.57,
+                FFJ1=1.1,
+                MFJ2=1.57,
+                MFJ1=1.1,
+                RFJ2=1.57,
+                RFJ1=1.1,
+                LFJ4=0.3,
+                LFJ2=1.57,
+                LFJ1=1.1,
+                THJ4=1.2,
+                THJ3=1.2,
+                THJ2=0.2,
+                THJ1=0.5,
+                THJ0=-0.3,
             ),
         ),
         facilitating=CUP_ON_PALM,
@@ -98,7 +109,12 @@ class BlockInCupEnv(BimanualEnv):
 
     def _load_objects(self, options: dict):
         self.cup = mesh_actor(
-            self.scene, self.cup_paths(), "cup", [0.2, 0.45, 0.85, 1], self.object_density, sapien.Pose(p=[0.55, 0.45, 0.8])
+            self.scene,
+            self.cup_paths(),
+            "cup",
+            [0.2, 0.45, 0.85, 1],
+            self.object_density,
+            sapien.Pose(p=[0.55, 0.45, 0.8]),
         )
         self.block = actors.build_cube(
             self.scene,

@@ -1,5 +1,4 @@
 import sapien
-
 from mani_skill.utils.registration import register_env
 
 from asymdex_ms.envs.arm_bimanual import ArmBimanualEnv, standing_on_palm
@@ -7,7 +6,6 @@ from asymdex_ms.envs.bimanual import ArmStart
 from asymdex_ms.envs.grasps import GraspSeed
 from asymdex_ms.envs.tasks.block_in_cup import BlockInCupEnv
 from asymdex_ms.envs.tasks.common import ARM_CUP, HALF_PI
-
 
 
 @register_env("BlockInCupArm-v1", max_episode_steps=150)

@@ -1,11 +1,16 @@
 import sapien
 import torch
-
 from mani_skill.utils.registration import register_env
 
 from asymdex_ms.envs.bimanual import BimanualEnv, HandStart, hand_orientation, world_point
 from asymdex_ms.envs.building import seat_with_detent
-from asymdex_ms.envs.tasks.common import ALONG_Z, BOTTLE_ACROSS_PALM, BOTTLE_HALF_LENGTH, BOTTLE_RADIUS, FINGERS_MINUS_Y_PALM_UP
+from asymdex_ms.envs.tasks.common import (
+    ALONG_Z,
+    BOTTLE_ACROSS_PALM,
+    BOTTLE_HALF_LENGTH,
+    BOTTLE_RADIUS,
+    FINGERS_MINUS_Y_PALM_UP,
+)
 from asymdex_ms.grasp.acquisition import OnTable
 
 # Both forearms horizontal and pointing at each other along y, as the bases are 0.8 m apart in y.
@@ -80,7 +85,7 @@ class BottleCapEnv(BimanualEnv):
     # on the table the bottle lies on its side along x, the cap towards +x as in the hand, so that the
     # facilitating hand takes it palm down with the in-hand grasp and turns it palm up while lifting it
     table_starts = dict(
-        facilitating=OnTable(low=(0.5, 0.2), high=(0.6, 0.3), height=body_radius, q=(0.5, 0.5, 0.5, 0.5), yaw=0.3),
+        facilitating=OnTable(low=(0.5, 0.2), high=(0.6, 0.3), height=body_radius, q=(0.5, 0.5, 0.5, 0.5), yaw=0.3)
     )
     table_center = (0.55, 0.25)
     grasp_seeds = dict(facilitating=BOTTLE_ACROSS_PALM)
@@ -129,7 +134,7 @@ class BottleCapEnv(BimanualEnv):
             force = sum(
                 self.scene.get_pairwise_contact_forces(links[f"{finger}{part}"], self.cap).norm(dim=-1)
                 for part in ("proximal", "middle", "distal")
-            )  # fmt: skip
+            )
             touching += (force > self.held_force).long()
         return touching >= 2
 

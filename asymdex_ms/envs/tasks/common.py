@@ -1,5 +1,6 @@
 """What several tasks share: constants, hand orientations, objects and grasp seeds. A task file takes shared
 things from here, never from another task file, so that editing one task cannot silently change another."""
+
 import numpy as np
 import torch
 
@@ -34,8 +35,17 @@ BOTTLE_ACROSS_PALM = GraspSeed(
     # the bottle axis along the hand's x (across the palm), the fingers and thumb around it
     object_in_base=[-0.005, -0.054, 0.382, 0.7071068, 0.0, 0.7071068, 0.0],
     close=dict(
-        FFJ2=1.35, FFJ1=1.35, MFJ2=1.35, MFJ1=1.35, RFJ2=1.35, RFJ1=1.35, LFJ2=1.35, LFJ1=1.35,
-        THJ4=1.0, THJ3=0.9, THJ1=0.4,
+        FFJ2=1.35,
+        FFJ1=1.35,
+        MFJ2=1.35,
+        MFJ1=1.35,
+        RFJ2=1.35,
+        RFJ1=1.35,
+        LFJ2=1.35,
+        LFJ1=1.35,
+        THJ4=1.0,
+        THJ3=0.9,
+        THJ1=0.4,
     ),
 )
 

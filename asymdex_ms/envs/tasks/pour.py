@@ -1,7 +1,6 @@
 import numpy as np
 import sapien
 import torch
-
 from mani_skill.utils.building import actors
 from mani_skill.utils.registration import register_env
 from mani_skill.utils.structs.actor import Actor
@@ -14,7 +13,6 @@ from asymdex_ms.envs.bimanual import ArmStart, world_point
 from asymdex_ms.envs.building import mesh_actor
 from asymdex_ms.envs.grasps import GraspSeed
 from asymdex_ms.envs.tasks.common import ARM_CUP, HALF_PI
-
 
 
 @register_env("Pour-v1", max_episode_steps=200)
@@ -65,7 +63,9 @@ class PourEnv(ArmBimanualEnv):
             high=(0.1,) * 4 + (0.2,) * 2 + (0.6,),
         ),
         facilitating=ArmStart(
-            q=(-0.2, 0.8, 0.0, HALF_PI + 0.5, 0.0, -1.3, 0.0), low=(0.0,) * 3 + (-0.1,) * 4, high=(0.0,) * 3 + (0.1,) * 4
+            q=(-0.2, 0.8, 0.0, HALF_PI + 0.5, 0.0, -1.3, 0.0),
+            low=(0.0,) * 3 + (-0.1,) * 4,
+            high=(0.0,) * 3 + (0.1,) * 4,
         ),
     )
 
@@ -83,17 +83,37 @@ class PourEnv(ArmBimanualEnv):
             close={f"joint_{f + k}.0": angle for f in (0, 4, 8) for k, angle in ((1, 0.3), (2, 1.7), (3, 1.7))}
             | {"joint_12.0": 0.3, "joint_13.0": 0.6, "joint_14.0": 1.0, "joint_15.0": 0.8},
         )
-        return dict(dominant=dominant, facilitating=standing_on_palm(self.facilitating_hand, self.cup_dims["facilitating"]["height"]))
+        return dict(
+            dominant=dominant,
+            facilitating=standing_on_palm(self.facilitating_hand, self.cup_dims["facilitating"]["height"]),
+        )
 
     def _load_objects(self, options: dict):
         paths = self.cup_paths()
-        self.cup_d = mesh_actor(self.scene, paths["dominant"], "cup_d", [0.9, 0.6, 0.1, 1], self.object_density,
-                                sapien.Pose(p=[0.6, 0.2, 0.9]))
-        self.cup_f = mesh_actor(self.scene, paths["facilitating"], "cup_f", [0.2, 0.45, 0.85, 1], self.object_density,
-                                sapien.Pose(p=[0.6, -0.2, 0.9]))
+        self.cup_d = mesh_actor(
+            self.scene,
+            paths["dominant"],
+            "cup_d",
+            [0.9, 0.6, 0.1, 1],
+            self.object_density,
+            sapien.Pose(p=[0.6, 0.2, 0.9]),
+        )
+        self.cup_f = mesh_actor(
+            self.scene,
+            paths["facilitating"],
+            "cup_f",
+            [0.2, 0.45, 0.85, 1],
+            self.object_density,
+            sapien.Pose(p=[0.6, -0.2, 0.9]),
+        )
         self.beans = [
-            actors.build_sphere(self.scene, self.bean_radius, [0.45, 0.25, 0.1, 1], f"bean_{i}",
-                                initial_pose=sapien.Pose(p=[0.0, 0.4 + 0.02 * i, 0.02]))
+            actors.build_sphere(
+                self.scene,
+                self.bean_radius,
+                [0.45, 0.25, 0.1, 1],
+                f"bean_{i}",
+                initial_pose=sapien.Pose(p=[0.0, 0.4 + 0.02 * i, 0.02]),
+            )
             for i in range(9 * self.bean_layers)
         ]
         for bean in self.beans:
@@ -121,8 +141,10 @@ class PourEnv(ArmBimanualEnv):
 
     def rims(self):
         """World centres of the two cups' mouths."""
-        return tuple(world_point(cup, [0, 0, self.cup_dims[role]["height"] / 2])
-                     for cup, role in ((self.cup_d, "dominant"), (self.cup_f, "facilitating")))
+        return tuple(
+            world_point(cup, [0, 0, self.cup_dims[role]["height"] / 2])
+            for cup, role in ((self.cup_d, "dominant"), (self.cup_f, "facilitating"))
+        )
 
     def beans_in_facilitating_cup(self) -> torch.Tensor:
         d = self.cup_dims["facilitating"]
@@ -135,7 +157,9 @@ class PourEnv(ArmBimanualEnv):
     def evaluate(self):
         rim_d, rim_f = self.rims()
         distance = torch.linalg.norm(rim_d - rim_f, dim=-1)
-        upright = se3.quaternion_apply(self.cup_f.pose.q, torch.tensor([0.0, 0.0, 1.0], device=self.device).expand(self.num_envs, -1))[:, 2]
+        upright = se3.quaternion_apply(
+            self.cup_f.pose.q, torch.tensor([0.0, 0.0, 1.0], device=self.device).expand(self.num_envs, -1)
+        )[:, 2]
         return dict(
             success=(distance < self.rim_distance) & (upright > self.upright_cos),
             fail=self.held_object_fell(),
@@ -152,4 +176,3 @@ class PourEnv(ArmBimanualEnv):
 
     def object_bodies(self):
         return super().object_bodies() + self.beans
-

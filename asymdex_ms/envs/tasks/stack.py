@@ -1,6 +1,5 @@
 import sapien
 import torch
-
 from mani_skill.utils.registration import register_env
 
 from asymdex_ms.assets import objects
@@ -43,9 +42,9 @@ class StackEnv(BimanualEnv):
     steps = 2.5 s at 60 Hz).
 
     Objects: facilitating cup outer diameter 0.09 m, inner 0.08 m, height 0.09 m, bottom 0.008 m; dominant cup
-    outer diameter 0.07 m, inner 0.062 m, height 0.104 m, bottom 0.005 m, with a 0.14 m long, 0.014 m square handle flush with its rim. Nested, the small
-    cup's rim stands only 0.022 m above the other's: too little for fingers, so the hand holds the
-    handle and its fist stays outside the outer cup.
+    outer diameter 0.07 m, inner 0.062 m, height 0.104 m, bottom 0.005 m, with a 0.14 m long, 0.014 m square
+    handle flush with its rim. Nested, the small cup's rim stands only 0.022 m above the other's: too little for
+    fingers, so the hand holds the handle and its fist stays outside the outer cup.
     Both have concave collision from coacd convex parts.
     """
 
@@ -78,10 +77,20 @@ class StackEnv(BimanualEnv):
     def _load_objects(self, options: dict):
         paths = self.cup_paths()
         self.cup_f = mesh_actor(
-            self.scene, paths["facilitating"], "cup_f", [0.2, 0.45, 0.85, 1], self.object_density, sapien.Pose([0.55, 0.45, 0.8])
+            self.scene,
+            paths["facilitating"],
+            "cup_f",
+            [0.2, 0.45, 0.85, 1],
+            self.object_density,
+            sapien.Pose([0.55, 0.45, 0.8]),
         )
         self.cup_d = mesh_actor(
-            self.scene, paths["dominant"], "cup_d", [0.9, 0.35, 0.1, 1], self.object_density, sapien.Pose([0.8, 0.0, 0.9])
+            self.scene,
+            paths["dominant"],
+            "cup_d",
+            [0.9, 0.35, 0.1, 1],
+            self.object_density,
+            sapien.Pose([0.8, 0.0, 0.9]),
         )
         self.dominant_object, self.facilitating_object = self.cup_d, self.cup_f
 

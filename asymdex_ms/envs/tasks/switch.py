@@ -1,12 +1,17 @@
 import math
 
 import sapien
-
 from mani_skill.utils.registration import register_env
 
 from asymdex_ms.envs.bimanual import BimanualEnv, HandStart, hand_orientation, world_point
 from asymdex_ms.envs.building import seat_with_detent
-from asymdex_ms.envs.tasks.common import ALONG_Z, BOTTLE_ACROSS_PALM, BOTTLE_HALF_LENGTH, BOTTLE_RADIUS, FINGERS_X_PALM_DOWN
+from asymdex_ms.envs.tasks.common import (
+    ALONG_Z,
+    BOTTLE_ACROSS_PALM,
+    BOTTLE_HALF_LENGTH,
+    BOTTLE_RADIUS,
+    FINGERS_X_PALM_DOWN,
+)
 
 # Both forearms horizontal along +x, side by side (the bases are 0.1-0.5 m apart in y). The dominant
 # (right) hand is palm down as in Stack-v1, its index side toward the other hand.

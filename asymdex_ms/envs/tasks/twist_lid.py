@@ -1,7 +1,6 @@
 import numpy as np
 import sapien
 import torch
-
 from mani_skill.utils.registration import register_env
 
 from asymdex_ms.envs import se3
@@ -72,7 +71,9 @@ class TwistLidEnv(ArmBimanualEnv):
     @property
     def grasp_seeds(self):
         # the jar standing on the palm; the Ability fingers curl further round it than round a cup
-        jar = standing_on_palm(self.facilitating_hand, 2 * self.jar_half_height, finger_curl=1.2, thumb_flex=1.0, offset_y=0.01)
+        jar = standing_on_palm(
+            self.facilitating_hand, 2 * self.jar_half_height, finger_curl=1.2, thumb_flex=1.0, offset_y=0.01
+        )
         return dict(facilitating=jar)
 
     def _load_objects(self, options: dict):
@@ -92,7 +93,9 @@ class TwistLidEnv(ArmBimanualEnv):
         lid.add_cylinder_collision(pose, self.lid_radius, self.lid_half_height, density=self.object_density)
         lid.add_cylinder_visual(pose, self.lid_radius, self.lid_half_height, material=red)
         # a white mark on the lid's rim, so its turning shows in videos
-        lid.add_box_visual(sapien.Pose(p=[self.lid_radius - 0.006, 0, self.lid_half_height]), [0.006, 0.003, 0.001], white)
+        lid.add_box_visual(
+            sapien.Pose(p=[self.lid_radius - 0.006, 0, self.lid_half_height]), [0.006, 0.003, 0.001], white
+        )
         # the joint's axis is its frame's x: turned onto the jar axis, the lid frame stays the jar's
         lid.set_joint_properties(
             "revolute",
