@@ -100,8 +100,12 @@ class Args:
     """write checkpoints/latest.pt (and a periodic copy) every this many updates; also when the run stops"""
     keep_checkpoints: int = 3
     """periodic checkpoints kept as checkpoints/update_<n>.pt besides latest.pt (0: none)"""
+    eval_freq: int = 0
+    """evaluate the deterministic policy every this many updates (0: never), on --num-eval-episodes episodes in one
+    CPU env: logged as eval/success_rate and eval/return (and to eval.csv), the best kept as checkpoints/best.pt"""
     capture_video: bool = False
-    """with --evaluate: record the first episode to <run>/videos/eval.mp4"""
+    """record the first episode of each evaluation: <run>/videos/update_<n>.mp4 while training (with --eval-freq),
+    <run>/videos/eval.mp4 with --evaluate"""
     resume: Optional[str] = None
     """a run directory to continue with its saved config (only --total-timesteps may be changed)"""
     evaluate: bool = False
@@ -109,7 +113,7 @@ class Args:
     checkpoint: Optional[str] = None
     """with --evaluate: the checkpoint file to evaluate"""
     num_eval_episodes: int = 20
-    """with --evaluate: how many episodes (seeds seed+10000, seed+10001, ...)"""
+    """episodes per evaluation (--evaluate, --eval-freq): seeds seed+10000, seed+10001, ..., the same every time"""
     env_kwargs: dict = field(default_factory=dict)
     """extra kwargs for gym.make as NAME VALUE pairs, e.g. --env-kwargs observation_noise False start table"""
 
@@ -126,8 +130,9 @@ def check_args(args: Args):
     for name in ("num_envs", "total_timesteps"):
         if getattr(args, name) is not None and getattr(args, name) < 1:
             raise UserError(f"{flag(name)} must be at least 1 (or left out for the default), got {getattr(args, name)}")
-    if args.keep_checkpoints < 0:
-        raise UserError(f"--keep-checkpoints must be 0 or more, got {args.keep_checkpoints}")
+    for name in ("keep_checkpoints", "eval_freq"):
+        if getattr(args, name) < 0:
+            raise UserError(f"{flag(name)} must be 0 or more, got {getattr(args, name)}")
     for name, low, high in (("gamma", 0, 1), ("gae_lambda", 0, 1), ("alpha", 0, 1)):
         value = getattr(args, name)
         if value is not None and not low <= value <= high:
@@ -305,15 +310,15 @@ def evaluate(args: Args, agent: Agent, episodes: int, video_path: Optional[str] 
         cli.check_writable(video_path)
         kwargs["render_mode"] = "rgb_array"
     env = gym.make(args.env_id, **kwargs)
+    device = next(agent.parameters()).device  # a GPU run's agent, evaluated in a CPU env
     frames, successes, returns = [], [], []
     for episode in range(episodes):
         obs, _ = env.reset(seed=args.seed + 10_000 + episode)
         done, episode_return, success = False, 0.0, False
         while not done:
             with torch.no_grad():
-                action = agent.act(
-                    torch.as_tensor(np.asarray(obs), dtype=torch.float32).view(1, -1), deterministic=True
-                )
+                obs = torch.as_tensor(np.asarray(obs), dtype=torch.float32).view(1, -1).to(device)
+                action = agent.act(obs, deterministic=True).cpu()
             obs, reward, terminated, truncated, info = env.step(action if maniskill else action[0].numpy())
             episode_return += float(np.asarray(reward).sum())
             success |= bool(np.asarray(info.get("success", False)).any())
@@ -329,6 +334,19 @@ def evaluate(args: Args, agent: Agent, episodes: int, video_path: Optional[str] 
 
         imageio.mimwrite(video_path, frames, fps=30, macro_block_size=1)
     return dict(**success_rate(successes), mean_return=float(np.mean(returns)), episodes=episodes)
+
+
+def evaluate_during_training(args: Args, agent: Agent, run_dir: Path, update: int) -> dict:
+    """``evaluate`` between updates (``--eval-freq``), without touching the training's random state: a run gives
+    the same parameters with or without its evaluations."""
+    video = str(run_dir / "videos" / f"update_{update:06d}.mp4") if args.capture_video else None
+    if video:
+        Path(video).parent.mkdir(parents=True, exist_ok=True)
+    numpy_state = np.random.get_state()
+    with torch.random.fork_rng(devices=[]):
+        result = evaluate(args, agent, args.num_eval_episodes, video)
+    np.random.set_state(numpy_state)
+    return result
 
 
 # ---------------------------------------------------------------------------------------- run dir
@@ -372,9 +390,25 @@ class RunLock:
         self.file.close()
 
 
+def _restart_csv(path: Path, fields: list, update: int):
+    """A CSV log open for appending: anew for a fresh run (update 0), else with the rows up to ``update`` kept."""
+    kept = []
+    if update > 0 and path.exists():
+        with open(path, newline="") as f:  # a row cut short by a kill has no number in "update"
+            kept = [r for r in csv.DictReader(f) if (r.get("update") or "").isdigit() and int(r["update"]) <= update]
+    tmp = path.with_suffix(".csv.tmp")
+    with open(tmp, "w", newline="") as f:
+        rows = csv.DictWriter(f, fieldnames=fields)
+        rows.writeheader()
+        rows.writerows({k: r.get(k, "") for k in fields} for r in kept)
+    os.replace(tmp, path)
+    file = open(path, "a", newline="")
+    return file, csv.DictWriter(file, fieldnames=fields)
+
+
 class Logs:
-    """progress.csv and TensorBoard. A fresh run starts them anew; a resumed run drops what was logged after its
-    checkpoint (updates lost to a kill), so no update appears twice."""
+    """progress.csv, eval.csv and TensorBoard. A fresh run starts them anew; a resumed run drops what was logged
+    after its checkpoint (updates lost to a kill), so no update appears twice."""
 
     fields = [
         "global_step",
@@ -390,25 +424,14 @@ class Logs:
         "steps_per_s",
     ]
 
+    eval_fields = ["global_step", "update", "success_rate", "success_rate_se", "return", "episodes"]
+
     def __init__(self, run_dir: Path, update: int, global_step: int):
-        path = run_dir / "progress.csv"
-        kept = []
-        if update > 0 and path.exists():
-            with open(path, newline="") as f:  # a row cut short by a kill has no number in "update"
-                kept = [
-                    r for r in csv.DictReader(f) if (r.get("update") or "").isdigit() and int(r["update"]) <= update
-                ]
-        else:
+        if update == 0:
             for stale in run_dir.glob("events.out.tfevents.*"):  # a run dir with no checkpoint holds no run
                 stale.unlink()
-        tmp = path.with_suffix(".csv.tmp")
-        with open(tmp, "w", newline="") as f:
-            rows = csv.DictWriter(f, fieldnames=self.fields)
-            rows.writeheader()
-            rows.writerows({k: r.get(k, "") for k in self.fields} for r in kept)
-        os.replace(tmp, path)
-        self.csv_file = open(path, "a", newline="")
-        self.csv = csv.DictWriter(self.csv_file, fieldnames=self.fields)
+        self.csv_file, self.csv = _restart_csv(run_dir / "progress.csv", self.fields, update)
+        self.eval_file, self.eval_csv = _restart_csv(run_dir / "eval.csv", self.eval_fields, update)
         self.writer = SummaryWriter(str(run_dir), purge_step=global_step + 1 if update > 0 else None)
 
     def write(self, row: dict, rollout_steps_per_s: float):
@@ -419,9 +442,24 @@ class Logs:
                 self.writer.add_scalar(f"train/{k}", v, row["global_step"])
         self.writer.add_scalar("train/rollout_steps_per_s", rollout_steps_per_s, row["global_step"])
 
+    def write_eval(self, global_step: int, update: int, result: dict):
+        row = dict(
+            global_step=global_step,
+            update=update,
+            success_rate=result["success_rate"],
+            success_rate_se=result["success_rate_se"],
+            episodes=result["episodes"],
+        )
+        row["return"] = result["mean_return"]
+        self.eval_csv.writerow(row)
+        self.eval_file.flush()
+        self.writer.add_scalar("eval/success_rate", result["success_rate"], global_step)
+        self.writer.add_scalar("eval/return", result["mean_return"], global_step)
+
     def close(self):
         self.writer.close()
         self.csv_file.close()
+        self.eval_file.close()
 
 
 # ---------------------------------------------------------------------------------------- training
@@ -493,7 +531,7 @@ def _train(args: Args, envs: Envs, run_dir: Path, resume_state, batch_size: int,
     agent = Agent(envs.obs_dim, envs.act_dim, args).to(device)
     optimizer = torch.optim.Adam(agent.parameters(), lr=args.learning_rate, eps=1e-5)
     minibatch_size = min(args.minibatch_size, batch_size)
-    lr, update, global_step = args.learning_rate, 0, 0
+    lr, update, global_step, best = args.learning_rate, 0, 0, None
     obs = envs.reset(seed=args.seed)
     ep_return = torch.zeros(num_envs, device=device)
     ep_length = torch.zeros(num_envs, device=device)
@@ -502,6 +540,7 @@ def _train(args: Args, envs: Envs, run_dir: Path, resume_state, batch_size: int,
         agent.load_state_dict(resume_state["agent"])
         optimizer.load_state_dict(resume_state["optimizer"])
         lr, update, global_step = resume_state["lr"], resume_state["update"], resume_state["global_step"]
+        best = resume_state.get("best_eval")
         torch.set_rng_state(resume_state["torch_rng"])
         if resume_state.get("cuda_rng") is not None:
             torch.cuda.set_rng_state_all(resume_state["cuda_rng"])
@@ -511,7 +550,7 @@ def _train(args: Args, envs: Envs, run_dir: Path, resume_state, batch_size: int,
             ep_return, ep_length, ep_success = (x.to(device) for x in resume_state["episode_stats"])
     checkpoints = run_dir / "checkpoints"
 
-    def checkpoint(with_env_state: bool, periodic: bool = False):
+    def checkpoint(with_env_state: bool, periodic: bool = False, path: Path = checkpoints / "latest.pt"):
         atomic_save(
             dict(
                 agent=agent.state_dict(),
@@ -528,8 +567,9 @@ def _train(args: Args, envs: Envs, run_dir: Path, resume_state, batch_size: int,
                 config=asdict(args),
                 obs_dim=envs.obs_dim,
                 act_dim=envs.act_dim,
+                best_eval=best,
             ),
-            checkpoints / "latest.pt",
+            path,
         )
         if periodic and args.keep_checkpoints > 0:
             copy = checkpoints / f"update_{update:06d}.pt"
@@ -662,6 +702,13 @@ def _train(args: Args, envs: Envs, run_dir: Path, resume_state, batch_size: int,
                 logs.write(row, batch_size / rollout_time)
                 progress.set_postfix(sps=int(row["steps_per_s"]), ret=row["return"], success=row["success_once"])
                 progress.update(batch_size)
+                if args.eval_freq and update % args.eval_freq == 0:
+                    result = evaluate_during_training(args, agent, run_dir, update)
+                    logs.write_eval(global_step, update, result)
+                    score = (result["success_rate"], result["mean_return"])
+                    if best is None or score > tuple(best):
+                        best = score
+                        checkpoint(with_env_state=False, path=checkpoints / "best.pt")
                 if update % args.checkpoint_freq == 0:
                     checkpoint(with_env_state=True, periodic=True)
                 if stop.signum:

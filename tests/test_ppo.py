@@ -181,6 +181,25 @@ def test_short_run_on_block_in_cup(tmp_path, space):
         _evaluated_once(run)
 
 
+def test_training_records_a_clip_at_each_evaluation(tmp_path):
+    run = ppo.train(
+        ppo.Args(
+            env_id="BlockInCup-v1",
+            runs_dir=str(tmp_path),
+            num_envs=2,
+            num_steps=16,
+            total_timesteps=64,
+            sim_backend="cpu",
+            eval_freq=2,
+            num_eval_episodes=1,
+            capture_video=True,
+        )
+    )
+    assert sorted(p.name for p in (run / "videos").iterdir()) == ["update_000002.mp4"]
+    assert (run / "videos" / "update_000002.mp4").stat().st_size > 1000
+    assert (run / "checkpoints" / "best.pt").exists()
+
+
 @pytest.mark.parametrize("env_id", [t for t in ALL_TASKS if t != "BlockInCup-v1"])
 def test_short_run_on_each_other_task(tmp_path, env_id):
     run = ppo.train(
@@ -330,6 +349,25 @@ def test_a_diverging_update_keeps_the_last_good_checkpoint(tmp_path):
     state = ppo.load_checkpoint(tmp_path / "nan" / "checkpoints" / "latest.pt")
     assert state["update"] == 2  # each env's reward turns NaN in its 201st step, during update 4
     assert all(torch.isfinite(v).all() for v in state["agent"].values() if v.is_floating_point())
+
+
+def test_evaluations_during_training_are_logged_keep_the_best_and_leave_the_run_unchanged(tmp_path):
+    plain = ppo.train(_toy_args(tmp_path, exp_name="plain"))
+    evaluated = ppo.train(_toy_args(tmp_path, exp_name="evaluated", eval_freq=2, num_eval_episodes=3))
+    a, b = _params(plain)[0], _params(evaluated)[0]
+    assert all(torch.equal(a[k], b[k]) for k in a)  # the evaluations take nothing from the training's randomness
+    rows = list(csv.DictReader(open(evaluated / "eval.csv")))
+    assert [int(r["update"]) for r in rows] == [2, 4, 6] and all(r["episodes"] == "3" for r in rows)
+    best = max(rows, key=lambda r: (float(r["success_rate"]), float(r["return"])))
+    state = ppo.load_checkpoint(evaluated / "checkpoints" / "best.pt")
+    assert state["update"] == int(best["update"])
+    assert tuple(state["best_eval"]) == (float(best["success_rate"]), float(best["return"]))
+    # a resumed run keeps the evaluations logged up to its checkpoint, and logs none twice
+    halves = ppo.train(
+        _toy_args(tmp_path, exp_name="halves", eval_freq=2, num_eval_episodes=3, total_timesteps=128 * 3)
+    )
+    ppo.train(ppo.Args(resume=str(halves), total_timesteps=128 * 6))
+    assert [int(r["update"]) for r in csv.DictReader(open(halves / "eval.csv"))] == [2, 4, 6]
 
 
 def test_periodic_checkpoints_are_kept(tmp_path):
