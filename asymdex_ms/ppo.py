@@ -29,7 +29,7 @@ import shutil
 import time
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
-from typing import Literal, Optional
+from typing import Callable, Literal, Optional
 
 import gymnasium as gym
 import numpy as np
@@ -463,9 +463,10 @@ class Logs:
 
 
 # ---------------------------------------------------------------------------------------- training
-def train(args: Args) -> Path:
+def train(args: Args, on_update: Optional[Callable[[dict], None]] = None) -> Path:
     """Train (or continue, with ``args.resume``) and return the run directory. A run stopped by SIGINT or SIGTERM
-    saves its state and raises ``cli.Interrupted``; a failed one raises without touching its checkpoints."""
+    saves its state and raises ``cli.Interrupted``; a failed one raises without touching its checkpoints.
+    ``on_update`` gets each update's progress.csv row (the experiment grid's progress display)."""
     resume_state, lock = None, None
     if args.resume:
         run_dir = Path(args.resume)
@@ -505,7 +506,7 @@ def train(args: Args) -> Path:
                 raise UserError(f"{run_dir} already holds a run: continue it with --resume {run_dir}")
         if args.alpha is None:
             args = replace(args, alpha=envs.base_attr("alpha"))
-        _train(args, envs, run_dir, resume_state, batch_size, num_updates)
+        _train(args, envs, run_dir, resume_state, batch_size, num_updates, on_update)
         stopped_cleanly = True
     finally:
         if envs is not None:  # after an interrupt, workers may be mid-step: stop them without waiting
@@ -515,7 +516,7 @@ def train(args: Args) -> Path:
     return run_dir
 
 
-def _train(args: Args, envs: Envs, run_dir: Path, resume_state, batch_size: int, num_updates: int):
+def _train(args: Args, envs: Envs, run_dir: Path, resume_state, batch_size: int, num_updates: int, on_update=None):
     tmp = run_dir / "config.json.tmp"
     tmp.write_text(json.dumps(asdict(args), indent=1))
     os.replace(tmp, run_dir / "config.json")
@@ -700,6 +701,8 @@ def _train(args: Args, envs: Envs, run_dir: Path, resume_state, batch_size: int,
                     },
                 )
                 logs.write(row, batch_size / rollout_time)
+                if on_update is not None:
+                    on_update(row)
                 progress.set_postfix(sps=int(row["steps_per_s"]), ret=row["return"], success=row["success_once"])
                 progress.update(batch_size)
                 if args.eval_freq and update % args.eval_freq == 0:

@@ -1,0 +1,67 @@
+"""The experiment grid on a local Ray: a tiny Table 1 (one task, two spaces, one seed, 512 env steps) writes its
+table and curves; a killed trial continues from its checkpoint, and a rerun skips the finished trials."""
+
+import csv
+import json
+
+import pytest
+
+from asymdex_ms import experiments, ppo
+
+TASK = "BottleCap-v1"
+
+
+def _rows(run_dir):
+    return list(csv.DictReader(open(run_dir / "progress.csv")))
+
+
+def test_a_tiny_grid_writes_its_table_and_curves_resumes_a_killed_trial_and_skips_finished_ones(tmp_path):
+    out = tmp_path / "grid"
+    killed = out / "trials" / f"{TASK}__sym__1"
+    # a trial stopped half way (as if its node was lost): a checkpoint after 256 of its 512 env steps
+    ppo.train(ppo.Args(env_id=TASK, space="sym", seed=1, runs_dir=str(killed.parent), exp_name=killed.name,
+                       total_timesteps=256, num_envs=1, sim_backend="cpu"))  # fmt: skip
+    first_half = _rows(killed)
+    args = experiments.Args(grid="table1", tasks=[TASK], spaces=["sym", "asymdex"], seeds=1, total_timesteps=512,
+                            eval_episodes=2, out=str(out), max_parallel=2)  # fmt: skip
+    results = experiments.main(args)
+    assert sorted(results) == [f"{TASK}__asymdex__1", f"{TASK}__sym__1"]
+    rows = _rows(killed)
+    assert [int(r["update"]) for r in rows] == list(range(1, 17))  # continued: every update once
+    assert rows[: len(first_half)] == first_half  # the first half is the killed run's, not a restart
+    table = (out / "table1.md").read_text().splitlines()
+    assert table[0] == "| task | Sym | AsymDex |" and table[2].startswith(f"| {TASK} | ")
+    assert (out / "table1.csv").read_text().splitlines()[0] == "task,space,mean,std,seeds,success_rates"
+    assert (out / f"{TASK}.png").stat().st_size > 10_000
+    done = {name: (out / "trials" / name / "result.json").stat().st_mtime_ns for name in results}
+    again = experiments.main(args)  # finished trials are skipped: their results are read back, not remade
+    assert again == results
+    assert {name: (out / "trials" / name / "result.json").stat().st_mtime_ns for name in results} == done
+    assert json.loads((out / "table1_command.json").read_text())["total_timesteps"] == 512
+
+
+@pytest.mark.parametrize(
+    "argv, message",
+    [
+        (["table1", "--tasks", "Pour-v1"], "--tasks ['Pour-v1'] not in the table1 grid; valid: "),
+        (["arm", "--spaces", "sym", "both"], "--spaces ['both']: valid are ['sym', 'asym', 'rel', 'asymdex']"),
+        (["table1", "--seeds", "0"], "--seeds must be at least 1, got 0"),
+        (["table1", "--config", "nowhere.json"], "--config nowhere.json: no such file"),
+    ],
+)
+def test_grid_user_errors_are_one_line(capsys, argv, message):
+    with pytest.raises(SystemExit) as stopped:
+        experiments.cli_main(argv)
+    err = capsys.readouterr().err.strip().splitlines()
+    assert (
+        stopped.value.code == 2
+        and len(err) == 1
+        and err[0].startswith(f"python -m asymdex_ms.experiments: error: {message}")
+    )
+
+
+def test_a_config_file_sets_the_grid_and_flags_given_override_it():
+    argv = ["table1", "--config", "baselines/experiments/table1_cpu.json", "--seeds", "1"]
+    args = experiments.with_config(experiments.Args(grid="table1", config=argv[2], seeds=1), argv)
+    assert (args.seeds, args.spaces, args.total_timesteps, args.num_steps) == (1, ["sym", "asymdex"], 30000, 128)
+    assert len(experiments.check(args)) == 4 * 2 * 1  # Table 1's four tasks
