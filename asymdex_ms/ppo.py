@@ -105,7 +105,7 @@ class Args:
     CPU env: logged as eval/success_rate and eval/return (and to eval.csv), the best kept as checkpoints/best.pt"""
     capture_video: bool = False
     """record the first episode of each evaluation: <run>/videos/update_<n>.mp4 while training (with --eval-freq),
-    <run>/videos/eval.mp4 with --evaluate"""
+    <run>/videos/eval.mp4 when evaluating a checkpoint"""
     resume: Optional[str] = None
     """a run directory to continue with its saved config (only --total-timesteps may be changed)"""
     evaluate: bool = False
@@ -113,7 +113,8 @@ class Args:
     checkpoint: Optional[str] = None
     """with --evaluate: the checkpoint file to evaluate"""
     num_eval_episodes: int = 20
-    """episodes per evaluation (--evaluate, --eval-freq): seeds seed+10000, seed+10001, ..., the same every time"""
+    """episodes per evaluation (of a checkpoint, or during training): seeds seed+10000, seed+10001, ..., the same
+    every time"""
     env_kwargs: dict = field(default_factory=dict)
     """extra kwargs for gym.make as NAME VALUE pairs, e.g. --env-kwargs observation_noise False start table"""
 

@@ -114,6 +114,11 @@ def test_beans_are_counted_only_inside_the_facilitating_cup(env_factory):
     for bean, slot in zip(u.beans[:5], slots):
         bean.set_pose(Pose.create_from_pq(u.cup_f.pose.p + se3.quaternion_apply(u.cup_f.pose.q, slot[None])))
     assert u.beans_in_facilitating_cup()[0] == 5
+    # beans still in the small cup do not count when it is dipped into the big one
+    u.cup_d.set_pose(u.cup_f.pose)
+    for bean, slot in zip(u.beans[:5], u.bean_slots()[:5]):
+        bean.set_pose(Pose.create_from_pq(u.cup_f.pose.p + se3.quaternion_apply(u.cup_f.pose.q, slot[None])))
+    assert u.beans_in_facilitating_cup()[0] == 0
 
 
 def _twist(env, torque, steps):

@@ -34,7 +34,8 @@ class PourEnv(ArmBimanualEnv):
 
     **Success Conditions:** (the paper's)
     - the rims' centres are within 0.035 m and the facilitating cup is upright (its axis within ~25 deg
-      of the vertical). ``info["beans_transferred"]`` counts the beans inside the facilitating cup.
+      of the vertical). ``info["beans_transferred"]`` counts the beans inside the facilitating cup (and out of the
+      dominant one: dipped into the big cup, the small cup's beans counted as poured until that was checked).
 
     **Failure:** either cup falls to the ground (episodes also end at the time limit: 200 control steps).
 
@@ -146,13 +147,18 @@ class PourEnv(ArmBimanualEnv):
             for cup, role in ((self.cup_d, "dominant"), (self.cup_f, "facilitating"))
         )
 
-    def beans_in_facilitating_cup(self) -> torch.Tensor:
-        d = self.cup_dims["facilitating"]
+    def _inside(self, role: str) -> torch.Tensor:
+        """(beans, N) whether each bean is within a cup's inner cylinder."""
+        d, cup = self.cup_dims[role], self.cup_f if role == "facilitating" else self.cup_d
         beans = self.bean_view.pose.p.view(len(self.beans), self.num_envs, 3)
-        inv_p, inv_q = se3.pose_inv(self.cup_f.pose.p, self.cup_f.pose.q)
+        inv_p, inv_q = se3.pose_inv(cup.pose.p, cup.pose.q)
         local = inv_p + se3.quaternion_apply(inv_q.repeat(len(self.beans), 1), beans.reshape(-1, 3)).view_as(beans)
-        inside = (local[..., :2].norm(dim=-1) < d["inner_radius"]) & (local[..., 2].abs() < d["height"] / 2)
-        return inside.sum(0).int()
+        return (local[..., :2].norm(dim=-1) < d["inner_radius"]) & (local[..., 2].abs() < d["height"] / 2)
+
+    def beans_in_facilitating_cup(self) -> torch.Tensor:
+        """(N,) beans in the facilitating cup and out of the dominant one: with the small cup dipped into the big
+        one, the beans still in it are inside both cylinders and do not count."""
+        return (self._inside("facilitating") & ~self._inside("dominant")).sum(0).int()
 
     def evaluate(self):
         rim_d, rim_f = self.rims()
