@@ -1,11 +1,14 @@
-"""The paper's grids from one command: each trial one run of ``asymdex_ms.ppo``, run as Ray tasks.
+"""The paper's grids from one command: each trial one training run of this project's trainers, run as Ray tasks.
 
     python -m asymdex_ms.experiments table1 --seeds 2 --total-timesteps 100000 --out experiments/table1
+    python -m asymdex_ms.experiments table2 --out experiments/table2
     python -m asymdex_ms.experiments arm --spaces sym asymdex --out experiments/arm
     python -m asymdex_ms.experiments table1 --config baselines/experiments/table1_paper.json --ray-address auto
 
-Grids: ``table1`` is Table 1 (the four Shadow tasks x the four spaces), ``arm`` the three arm tasks x the spaces.
-A trial is (task, space, seed): its own run dir ``<out>/trials/<task>__<space>__<seed>/`` with its checkpoints.
+Grids: ``table1`` is Table 1 (the four Shadow tasks x the four spaces, each trial an ``asymdex_ms.ppo`` run),
+``table2`` Table 2 (the tasks with a two-stage config x the methods, each trial a ``grasp.two_stage`` run: its
+stages trained, then the pipeline evaluated from the table), ``arm`` the three arm tasks x the spaces. A trial is
+(task, space or method, seed): its own run dir ``<out>/trials/<task>__<variant>__<seed>/`` with its checkpoints.
 Without ``--ray-address`` a local Ray is started for the grid, with one trial per free core by default (each trial
 declares ``--num-envs`` CPUs, and a GPU fraction on the GPU sim); with it the trials go to that cluster.
 
@@ -16,7 +19,7 @@ the tables are written by the driver even where the nodes share nothing; only re
 
 When trials finish, each is evaluated (the deterministic policy, ``--eval-episodes`` episodes, seeds
 seed+10000... for every space alike), and the grid writes ``<grid>.md`` and ``<grid>.csv`` (rows tasks, columns
-spaces, the success rate's mean +- std over seeds in %, the best of each row in bold) and per task
+spaces or methods, the success rate's mean +- std over seeds in %, the best of each row in bold) and per task
 ``<task>.png``: the learning curves (rollout success and return vs env steps, mean +- std over seeds), as the
 paper's Fig. 4. The paper reports five seeds; ``baselines/experiments/`` holds its grids' settings.
 """
@@ -35,11 +38,16 @@ from asymdex_ms import cli, ppo
 from asymdex_ms.cli import UserError
 from asymdex_ms.envs.spaces import SPACES
 
-GRIDS = ("table1", "arm")
+GRIDS = ("table1", "table2", "arm")
+# Table 2's column names for the methods of the shipped two-stage configs
+METHOD_NAMES = {"monolithic": "Monolithic", "2-stage-sym": "2-stage-sym", "asymdex": "AsymDex"}
 
 
-def grid_tasks(grid: str) -> list:
-    """Table 1's tasks are the floating-hand ones; ``arm`` the arm tasks: both follow from the registered envs."""
+def grid_tasks(grid: str, two_stage_configs: str = "baselines/two_stage") -> list:
+    """Table 1's tasks are the floating-hand ones and ``arm`` the arm tasks (both from the registered envs);
+    Table 2's are those with a two-stage config."""
+    if grid == "table2":
+        return sorted(path.stem for path in Path(two_stage_configs).glob("*.json"))
     from mani_skill.utils.registration import REGISTERED_ENVS
 
     from asymdex_ms.envs.arm_bimanual import ArmBimanualEnv
@@ -48,14 +56,22 @@ def grid_tasks(grid: str) -> list:
     return sorted(arm) if grid == "arm" else sorted(set(cli.asymdex_env_ids()) - arm)
 
 
+def column_name(grid: str, variant: str) -> str:
+    return METHOD_NAMES.get(variant, variant) if grid == "table2" else SPACES[variant].paper_name
+
+
 @dataclass
 class Args:
-    grid: tyro.conf.Positional[Literal["table1", "arm"]]
-    """which grid: table1 (Shadow tasks x spaces) or arm (arm tasks x spaces)"""
+    grid: tyro.conf.Positional[Literal["table1", "table2", "arm"]]
+    """which grid: table1 (Shadow tasks x spaces), table2 (two-stage tasks x methods), arm (arm tasks x spaces)"""
     tasks: Optional[list[str]] = None
     """tasks of the grid to run (default: all of it)"""
     spaces: list[str] = field(default_factory=lambda: list(SPACES))
-    """spaces to compare"""
+    """table1, arm: the spaces to compare"""
+    methods: list[str] = field(default_factory=lambda: list(METHOD_NAMES))
+    """table2: the methods to compare (as named in the two-stage configs)"""
+    two_stage_configs: str = "baselines/two_stage"
+    """table2: the folder of two-stage configs, one <env-id>.json per task"""
     seeds: int = 3
     """seeds per (task, space): 1, 2, ..."""
     total_timesteps: int = 100_000
@@ -85,12 +101,12 @@ class Args:
 @dataclass(frozen=True)
 class Trial:
     task: str
-    space: str
+    variant: str  # a space (table1, arm) or a two-stage method (table2)
     seed: int
 
     @property
     def name(self) -> str:
-        return f"{self.task}__{self.space}__{self.seed}"
+        return f"{self.task}__{self.variant}__{self.seed}"
 
 
 def run_trial(trial: Trial, settings: dict, out: str, board=None) -> dict:
@@ -99,12 +115,23 @@ def run_trial(trial: Trial, settings: dict, out: str, board=None) -> dict:
     done = run_dir / "result.json"
     if done.exists():
         return json.loads(done.read_text())
+    if settings["grid"] == "table2":
+        result = _two_stage_trial(trial, settings, run_dir)
+    else:
+        result = _ppo_trial(trial, settings, run_dir, board)
+    tmp = done.with_suffix(".json.tmp")
+    tmp.write_text(json.dumps(result))
+    os.replace(tmp, done)
+    return result
+
+
+def _ppo_trial(trial: Trial, settings: dict, run_dir: Path, board) -> dict:
     if (run_dir / "checkpoints" / "latest.pt").exists():
         args = ppo.Args(resume=str(run_dir), total_timesteps=settings["total_timesteps"])
     else:
         args = ppo.Args(
             env_id=trial.task,
-            space=trial.space,
+            space=trial.variant,
             seed=trial.seed,
             runs_dir=str(run_dir.parent),
             exp_name=trial.name,
@@ -118,15 +145,38 @@ def run_trial(trial: Trial, settings: dict, out: str, board=None) -> dict:
     report = None if board is None else (lambda row: board.report.remote(trial.name, row))
     ppo.train(args, on_update=report)
     agent, run_args = ppo.load_agent(run_dir / "checkpoints" / "latest.pt")
-    result = dict(
+    return dict(
         trial=asdict(trial),
         evaluation=ppo.evaluate(run_args, agent, settings["eval_episodes"]),
         curves=_read_rows(run_dir / "progress.csv"),
     )
-    tmp = done.with_suffix(".json.tmp")
-    tmp.write_text(json.dumps(result))
-    os.replace(tmp, done)
-    return result
+
+
+def _two_stage_trial(trial: Trial, settings: dict, run_dir: Path) -> dict:
+    """Table 2's trial: every stage of the method (a trained stage is skipped, an interrupted one resumes), then
+    the pipeline evaluated from the table; the curves are the stages' one after the other."""
+    from asymdex_ms.grasp import two_stage
+
+    config = str(Path(settings["two_stage_configs"]) / f"{trial.task}.json")
+    train = two_stage.Train(
+        config=config,
+        method=trial.variant,
+        total_timesteps=settings["total_timesteps"],
+        num_envs=settings["num_envs"],
+        seed=trial.seed,
+        runs_dir=str(run_dir.parent),
+        **({"num_steps": settings["num_steps"]} if settings["num_steps"] else {}),
+    )
+    two_stage.train(train)  # into <out>/trials/<task>__<method>__<seed>: the trial's run dir
+    evaluation = two_stage.evaluate(
+        two_stage.Evaluate(run=str(run_dir), episodes=settings["eval_episodes"], seed=trial.seed)
+    )
+    curves, offset = [], 0
+    for stage in json.loads((run_dir / "stages.json").read_text())["stages"]:
+        rows = _read_rows(run_dir / stage["name"] / "progress.csv")
+        curves += [{**r, "global_step": str(offset + int(r["global_step"]))} for r in rows]
+        offset += stage["trained_steps"]
+    return dict(trial=asdict(trial), evaluation=evaluation, curves=curves)
 
 
 def _read_rows(path: Path) -> list:
@@ -151,6 +201,8 @@ class ProgressBoard:
 
 def _settings(args: Args) -> dict:
     return dict(
+        grid=args.grid,
+        two_stage_configs=str(Path(args.two_stage_configs).resolve()),
         total_timesteps=args.total_timesteps,
         num_envs=args.num_envs,
         num_steps=args.num_steps,
@@ -181,21 +233,32 @@ def with_config(args: Args, argv: Optional[list]) -> Args:
 
 def check(args: Args) -> list:
     """The grid's trials, or a UserError naming the bad value, before Ray starts or anything is written."""
-    tasks = grid_tasks(args.grid)
+    tasks = grid_tasks(args.grid, args.two_stage_configs)
     chosen = tasks if args.tasks is None else args.tasks
     bad = [t for t in chosen if t not in tasks]
     if bad or not chosen:
         raise UserError(f"--tasks {bad or chosen} not in the {args.grid} grid; valid: {tasks}")
-    bad = [s for s in args.spaces if s not in SPACES]
-    if bad or not args.spaces:
-        raise UserError(f"--spaces {bad or args.spaces}: valid are {list(SPACES)}")
+    if args.grid == "table2":
+        from asymdex_ms.grasp import two_stage
+
+        known = sorted(
+            {m for t in chosen for m in two_stage.load_config(f"{args.two_stage_configs}/{t}.json")["methods"]}
+        )
+        bad = [m for m in args.methods if m not in known]
+        if bad or not args.methods:
+            raise UserError(f"--methods {bad or args.methods}: the configs have {known}")
+    else:
+        bad = [s for s in args.spaces if s not in SPACES]
+        if bad or not args.spaces:
+            raise UserError(f"--spaces {bad or args.spaces}: valid are {list(SPACES)}")
     for name in ("seeds", "total_timesteps", "num_envs", "eval_episodes"):
         if getattr(args, name) < 1:
             raise UserError(f"--{name.replace('_', '-')} must be at least 1, got {getattr(args, name)}")
     if args.eval_freq < 0:
         raise UserError(f"--eval-freq must be 0 or more, got {args.eval_freq}")
     cli.check_can_make_dir(Path(args.out))
-    return [Trial(t, s, seed) for t in chosen for s in args.spaces for seed in range(1, args.seeds + 1)]
+    variants = args.methods if args.grid == "table2" else args.spaces
+    return [Trial(t, v, seed) for t in chosen for v in variants for seed in range(1, args.seeds + 1)]
 
 
 def run_grid(args: Args, trials: list) -> dict:
@@ -249,10 +312,11 @@ def _show(trials, results, failed, reports):
 
 
 def write_table(grid: str, tasks: list, spaces: list, seeds: int, results: dict, out: Path) -> Path:
-    """<grid>.md and <grid>.csv: rows tasks, columns spaces, the success rate's mean +- std over seeds (%)."""
-    names = [SPACES[s].paper_name for s in spaces]
+    """<grid>.md and <grid>.csv: rows tasks, columns spaces (or methods), the success rate's mean +- std over
+    seeds (%)."""
+    names = [column_name(grid, s) for s in spaces]
     lines = ["| task | " + " | ".join(names) + " |", "|---" * (len(spaces) + 1) + "|"]
-    rows, missing = ["task,space,mean,std,seeds,success_rates"], []
+    rows, missing = [f"task,{'method' if grid == 'table2' else 'space'},mean,std,seeds,success_rates"], []
     for task in tasks:
         cells = {}
         for space in spaces:
@@ -284,7 +348,7 @@ def write_table(grid: str, tasks: list, spaces: list, seeds: int, results: dict,
     return out / f"{grid}.md"
 
 
-def plot_curves(task: str, spaces: list, seeds: int, results: dict, out: Path) -> Optional[Path]:
+def plot_curves(grid: str, task: str, spaces: list, seeds: int, results: dict, out: Path) -> Optional[Path]:
     """<task>.png: rollout success and return vs env steps per space, mean +- std over seeds (Fig. 4's bands)."""
     import matplotlib
 
@@ -303,10 +367,11 @@ def plot_curves(task: str, spaces: list, seeds: int, results: dict, out: Path) -
             if not series:
                 continue
             end = min(x[-1] for x, _ in series)
-            grid = np.linspace(min(x[0] for x, _ in series), end, 100)
-            ys = np.stack([np.interp(grid, x, y) for x, y in series])
-            (line,) = ax.plot(grid, ys.mean(0), label=f"{SPACES[space].paper_name} ({len(series)} seeds)")
-            ax.fill_between(grid, ys.mean(0) - ys.std(0), ys.mean(0) + ys.std(0), color=line.get_color(), alpha=0.2)
+            steps = np.linspace(min(x[0] for x, _ in series), end, 100)
+            ys = np.stack([np.interp(steps, x, y) for x, y in series])
+            mean, std = ys.mean(0), ys.std(0)
+            (line,) = ax.plot(steps, mean, label=f"{column_name(grid, space)} ({len(series)} seeds)")
+            ax.fill_between(steps, mean - std, mean + std, color=line.get_color(), alpha=0.2)
             drawn = True
     if not drawn:
         plt.close(fig)
@@ -340,9 +405,10 @@ def main(args: Args, argv: Optional[list] = None) -> dict:
     start = time.perf_counter()
     results = run_grid(args, trials)
     tasks = sorted({t.task for t in trials})
-    table = write_table(args.grid, tasks, args.spaces, args.seeds, results, out)
+    variants = args.methods if args.grid == "table2" else args.spaces
+    table = write_table(args.grid, tasks, variants, args.seeds, results, out)
     for task in tasks:
-        plot_curves(task, args.spaces, args.seeds, results, out)
+        plot_curves(args.grid, task, variants, args.seeds, results, out)
     print(table.read_text(), end="")
     print(f"[grid] wrote {table} and the curves in {time.perf_counter() - start:.0f} s")
     return results

@@ -65,3 +65,17 @@ def test_a_config_file_sets_the_grid_and_flags_given_override_it():
     args = experiments.with_config(experiments.Args(grid="table1", config=argv[2], seeds=1), argv)
     assert (args.seeds, args.spaces, args.total_timesteps, args.num_steps) == (1, ["sym", "asymdex"], 30000, 128)
     assert len(experiments.check(args)) == 4 * 2 * 1  # Table 1's four tasks
+
+
+def test_a_tiny_table2_trains_each_method_s_stages_and_evaluates_the_pipeline(tmp_path):
+    out = tmp_path / "table2"
+    args = experiments.Args(grid="table2", tasks=[TASK], methods=["monolithic", "asymdex"], seeds=1,
+                            total_timesteps=640, eval_episodes=1, out=str(out), max_parallel=2)  # fmt: skip
+    results = experiments.main(args)
+    assert sorted(results) == [f"{TASK}__asymdex__1", f"{TASK}__monolithic__1"]
+    stages = json.loads((out / "trials" / f"{TASK}__asymdex__1" / "stages.json").read_text())["stages"]
+    assert [s["kind"] for s in stages] == ["grasp", "interaction"] and sum(s["trained_steps"] for s in stages) == 640
+    assert results[f"{TASK}__asymdex__1"]["evaluation"]["episodes"] == 1  # the pipeline, from the table
+    steps = [int(r["global_step"]) for r in results[f"{TASK}__asymdex__1"]["curves"]]
+    assert steps == sorted(steps) and steps[-1] == 640  # the stages' curves one after the other
+    assert (out / "table2.md").read_text().splitlines()[0] == "| task | Monolithic | AsymDex |"
