@@ -24,6 +24,7 @@ spaces or methods, the success rate's mean +- std over seeds in %, the best of e
 paper's Fig. 4. The paper reports five seeds; ``baselines/experiments/`` holds its grids' settings.
 """
 
+import csv
 import json
 import os
 import time
@@ -180,8 +181,6 @@ def _two_stage_trial(trial: Trial, settings: dict, run_dir: Path) -> dict:
 
 
 def _read_rows(path: Path) -> list:
-    import csv
-
     with open(path, newline="") as f:
         return [dict(r) for r in csv.DictReader(f)]
 
