@@ -269,7 +269,8 @@ def run_grid(args: Args, trials: list) -> dict:
 
     if args.ray_address:
         ray.init(address=args.ray_address, log_to_driver=False)
-    else:
+    else:  # the trials are this machine's main job: Ray would run them at niceness 15, behind anything else
+        os.environ.setdefault("RAY_worker_niceness", "0")
         ray.init(num_cpus=args.max_parallel or os.cpu_count(), include_dashboard=False, log_to_driver=False)
     gpus = args.gpus_per_trial if args.sim_backend == "gpu" else 0
     remote = ray.remote(num_cpus=args.num_envs, num_gpus=gpus, max_retries=0)(run_trial)
