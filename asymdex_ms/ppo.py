@@ -68,8 +68,8 @@ class Args:
     """parallel envs; default: 2048 on the GPU sim, the number of CPU cores on the CPU"""
     total_timesteps: Optional[int] = None
     """env steps to train for (whole batches of num_envs x num_steps); default 10M (on --resume: the saved run's)"""
-    num_steps: int = 32
-    """rollout length per env per update"""
+    num_steps: Optional[int] = None
+    """rollout length per env per update; default 32 on the GPU sim, 128 on the CPU (README: measured side by side)"""
     learning_rate: float = 5e-4
     """the initial learning rate (then adapted, see --desired-kl)"""
     desired_kl: float = 0.016
@@ -125,10 +125,10 @@ def check_args(args: Args):
     def flag(name):
         return "--" + name.replace("_", "-")
 
-    for name in ("num_steps", "minibatch_size", "update_epochs", "checkpoint_freq", "num_eval_episodes"):
+    for name in ("minibatch_size", "update_epochs", "checkpoint_freq", "num_eval_episodes"):
         if getattr(args, name) < 1:
             raise UserError(f"{flag(name)} must be at least 1, got {getattr(args, name)}")
-    for name in ("num_envs", "total_timesteps"):
+    for name in ("num_envs", "num_steps", "total_timesteps"):
         if getattr(args, name) is not None and getattr(args, name) < 1:
             raise UserError(f"{flag(name)} must be at least 1 (or left out for the default), got {getattr(args, name)}")
     for name in ("keep_checkpoints", "eval_freq"):
@@ -156,6 +156,7 @@ def resolved(args: Args) -> Args:
         args,
         sim_backend="gpu" if gpu else "cpu",
         num_envs=args.num_envs or (2048 if gpu else os.cpu_count() or 1),
+        num_steps=args.num_steps or (32 if gpu else 128),
         exp_name=args.exp_name or f"{args.env_id}__{args.space}__{args.seed}",
         total_timesteps=DEFAULT_TIMESTEPS if args.total_timesteps is None else args.total_timesteps,
     )

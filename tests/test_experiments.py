@@ -26,8 +26,9 @@ def test_a_tiny_grid_writes_its_table_and_curves_resumes_a_killed_trial_and_skip
                             eval_episodes=2, out=str(out), max_parallel=2)  # fmt: skip
     results = experiments.main(args)
     assert sorted(results) == [f"{TASK}__asymdex__1", f"{TASK}__sym__1"]
-    rows = _rows(killed)
-    assert [int(r["update"]) for r in rows] == list(range(1, 17))  # continued: every update once
+    rows, config = _rows(killed), json.loads((killed / "config.json").read_text())
+    updates = 512 // (config["num_envs"] * config["num_steps"])
+    assert [int(r["update"]) for r in rows] == list(range(1, updates + 1))  # continued: every update once
     assert rows[: len(first_half)] == first_half  # the first half is the killed run's, not a restart
     table = (out / "table1.md").read_text().splitlines()
     assert table[0] == "| task | Sym | AsymDex |" and table[2].startswith(f"| {TASK} | ")
