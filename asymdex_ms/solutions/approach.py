@@ -22,6 +22,17 @@ def rising_first(error: torch.Tensor) -> torch.Tensor:
     return torch.cat([torch.where(rising[:, None], 0.0, error[:, :2]), error[:, 2:]], dim=-1)
 
 
+def perpendicular(v: torch.Tensor, normal: torch.Tensor) -> torch.Tensor:
+    """The unit direction of ``v`` (N, 3) in the plane normal to the unit vectors ``normal`` (N, 3)."""
+    v = v - (v * normal).sum(-1, keepdim=True) * normal
+    return v / v.norm(dim=-1, keepdim=True)
+
+
+def orientation(x: torch.Tensor, y: torch.Tensor, z: torch.Tensor) -> torch.Tensor:
+    """The orientation (N, 4, wxyz) of the frame whose axes are the orthonormal directions x, y, z (N, 3 each)."""
+    return se3.axis_angle_to_quaternion(se3.rotation_vector(torch.stack([x, y, z], dim=-1)))
+
+
 def finger_action(u, goal: torch.Tensor) -> torch.Tensor:
     """The dominant finger action (N, k) that moves the finger targets towards ``goal`` (rad), one step's reach."""
     return (goal - u.finger_targets("dominant")) / u.finger_action_scale

@@ -12,7 +12,7 @@ import torch
 
 from asymdex_ms.envs import se3
 from asymdex_ms.envs.relative_control import relative_pose
-from asymdex_ms.solutions.approach import asymdex_action, finger_action
+from asymdex_ms.solutions.approach import asymdex_action, finger_action, orientation, perpendicular
 
 ALIGN, INSERT, SQUEEZE, PULL = range(4)
 # between the index and middle distal phalanges with the fingers straight, in the dominant base frame (m)
@@ -46,10 +46,8 @@ class BottleCapSolution:
         up = se3.quaternion_apply(
             se3.quaternion_invert(P_f.q), torch.tensor([[0.0, 0.0, 1.0]], device=u.device).expand(n, 3)
         )
-        up = up - (up * axis).sum(-1, keepdim=True) * axis
-        up = up / up.norm(dim=-1, keepdim=True)
-        R = torch.stack([torch.linalg.cross(axis, up), axis, up], dim=-1)
-        self.q_grip = se3.axis_angle_to_quaternion(se3.rotation_vector(R))
+        up = perpendicular(up, axis)
+        self.q_grip = orientation(torch.linalg.cross(axis, up), axis, up)
         self.phase = torch.zeros(n, dtype=torch.long, device=u.device)
         self.since = torch.zeros(n, dtype=torch.long, device=u.device)
 

@@ -12,7 +12,7 @@ import torch
 
 from asymdex_ms.envs import se3
 from asymdex_ms.envs.relative_control import relative_pose
-from asymdex_ms.solutions.approach import asymdex_action, finger_action, in_frame
+from asymdex_ms.solutions.approach import asymdex_action, finger_action, in_frame, orientation, perpendicular
 
 STANDOFF, PRESS = range(2)
 POINTING = dict(FFJ2=1.57)  # the index finger bent at its knuckle; the other fingers straight
@@ -39,12 +39,10 @@ class SwitchSolution:
         P_f, base = u.switch.pose, u.dominant.base_link.pose
         q_rel = relative_pose(P_f.p, P_f.q, base.p, base.q)[1]
         axis = torch.tensor([[0.0, 0.0, 1.0]], device=u.device).expand(n, 3)
-        fingers = se3.quaternion_apply(q_rel, axis)  # the base's z (along the fingers), kept as far as it can be
-        fingers = fingers - (fingers * axis).sum(-1, keepdim=True) * axis
-        fingers = fingers / fingers.norm(dim=-1, keepdim=True)
+        # the base's z (along the fingers), kept as far as it can be
+        fingers = perpendicular(se3.quaternion_apply(q_rel, axis), axis)
         # the palm's normal (the base's -y) into the end face (P_f's -z): the base's y is P_f's z
-        R = torch.stack([torch.linalg.cross(axis, fingers), axis, fingers], dim=-1)
-        self.q_goal = se3.axis_angle_to_quaternion(se3.rotation_vector(R))
+        self.q_goal = orientation(torch.linalg.cross(axis, fingers), axis, fingers)
         self.phase = torch.zeros(n, dtype=torch.long, device=u.device)
         self.since = torch.zeros(n, dtype=torch.long, device=u.device)
 

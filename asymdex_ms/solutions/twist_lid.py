@@ -14,7 +14,7 @@ import torch
 
 from asymdex_ms.envs import se3
 from asymdex_ms.envs.relative_control import relative_pose
-from asymdex_ms.solutions.approach import asymdex_action, finger_action, in_frame
+from asymdex_ms.solutions.approach import asymdex_action, finger_action, in_frame, orientation, perpendicular
 
 ALIGN, RETURN, PRESS, SWEEP, LIFT = range(5)
 STROKE_STEPS = (0, 9, 4, 11, 4)  # steps in each phase of a stroke (ALIGN ends when aligned)
@@ -64,13 +64,10 @@ class TwistLidSolution:
         P_f, base = u.jar.pose, u.dominant.base_link.pose
         q_rel = relative_pose(P_f.p, P_f.q, base.p, base.q)[1]
         up = torch.tensor([[0.0, 0.0, 1.0]], device=u.device).expand(n, 3)
-        along = se3.quaternion_apply(q_rel, up)  # the base's z: along the fingers, levelled
-        along = along - (along * up).sum(-1, keepdim=True) * up
-        along = along / along.norm(dim=-1, keepdim=True)
+        along = perpendicular(se3.quaternion_apply(q_rel, up), up)  # the base's z: along the fingers, levelled
         # the palm's normal (the Allegro base's +x) down; the fingers' sweep (the base's y) is then the opening
         # direction at the pressed point
-        R = torch.stack([-up, torch.linalg.cross(along, -up), along], dim=-1)
-        self.q_goal = se3.axis_angle_to_quaternion(se3.rotation_vector(R))
+        self.q_goal = orientation(-up, torch.linalg.cross(along, -up), along)
         self.tip_goal = CONTACT * along + (self.lid_top + STANDOFF) * up
         self.base_goal = torch.zeros(n, 3, device=u.device)
         self.phase = torch.zeros(n, dtype=torch.long, device=u.device)
