@@ -4,8 +4,10 @@
     python scripts/trajectories.py --compare /tmp/before.json   # after it: exit 1 and name what differs
 
 Each AsymDex env, in every space, is reset with seeds 0 and 1 and stepped with seeded uniform random actions
-(one CPU env). Per step, the observation, reward, success and failure are recorded; the file holds them as lists,
-and the comparison asks for equality to the last bit (CPU PhysX in one process is deterministic).
+(one CPU env). Tasks with a tabletop start are also run from the table: in the grasp phase (``phase="grasp"``),
+handed over to the interaction phase after 20 steps, and in the interaction phase from the start. Per step, the
+observation, reward, success and failure are recorded; the file holds them as lists, and the comparison asks for
+equality to the last bit (CPU PhysX in one process is deterministic).
 """
 
 import argparse
@@ -14,6 +16,7 @@ import sys
 
 import gymnasium as gym
 import torch
+from mani_skill.utils.registration import REGISTERED_ENVS
 
 import asymdex_ms  # noqa: F401  (registers the envs)
 from asymdex_ms.cli import asymdex_env_ids
@@ -21,20 +24,31 @@ from asymdex_ms.cli import asymdex_env_ids
 SPACES = ("sym", "asym", "rel", "asymdex")
 
 
+def rollout(env, seed: int, steps: int, hand_over_at: int = None) -> list:
+    g = torch.Generator().manual_seed(seed)
+    obs, _ = env.reset(seed=seed)
+    rows = [obs[0].tolist()]
+    for t in range(steps):
+        if t == hand_over_at:
+            env.unwrapped.hand_over()
+        action = torch.rand(env.unwrapped.action_space.shape, generator=g) * 2 - 1
+        obs, reward, terminated, truncated, info = env.step(action)
+        rows.append(obs[0].tolist() + [float(reward[0]), float(info["success"][0]), float(info["fail"][0])])
+    return rows
+
+
 def record(steps: int = 30, seeds=(0, 1)) -> dict:
     runs = {}
     for env_id in asymdex_env_ids():
-        for space in SPACES:
-            env = gym.make(env_id, num_envs=1, space=space, sim_backend="cpu")
+        runs_of = {space: dict(space=space) for space in SPACES}
+        if REGISTERED_ENVS[env_id].cls.table_starts:
+            runs_of["table grasp"] = dict(start="table", phase="grasp")
+            runs_of["table interact"] = dict(start="table")
+        for name, kwargs in runs_of.items():
+            env = gym.make(env_id, num_envs=1, sim_backend="cpu", **kwargs)
+            hand_over_at = 20 if kwargs.get("phase") == "grasp" else None
             for seed in seeds:
-                g = torch.Generator().manual_seed(seed)
-                obs, _ = env.reset(seed=seed)
-                rows = [obs[0].tolist()]
-                for _ in range(steps):
-                    action = torch.rand(env.action_space.shape, generator=g) * 2 - 1
-                    obs, reward, terminated, truncated, info = env.step(action)
-                    rows.append(obs[0].tolist() + [float(reward[0]), float(info["success"][0]), float(info["fail"][0])])
-                runs[f"{env_id} {space} seed {seed}"] = rows
+                runs[f"{env_id} {name} seed {seed}"] = rollout(env, seed, steps, hand_over_at)
             env.close()
     return runs
 

@@ -26,7 +26,7 @@ def test_objects_rest_on_the_table_with_each_hand_at_its_pregrasp(env_factory, e
     positions = []
     for seed in (0, 1):
         env.reset(seed=seed)
-        hold = u.grasp_action({r: u._finger_target[r].clone() for r in u.grasp_roles})
+        hold = u.acquisition.grasp_action({r: u._finger_target[r].clone() for r in u.acquisition.grasp_roles})
         for _ in range(10):  # the open hands wait at their pre-grasps: nothing should move
             env.step(hold)
         for role in roles:
@@ -68,10 +68,12 @@ def test_without_closing_the_object_stays_and_the_switch_never_fires(env_factory
     env.reset(seed=0)
     rest = u.bottle.pose.p[0, 2].item()
     fired = False
-    hold_open = u.grasp_action(dict(facilitating=u._finger_target["facilitating"].clone()))  # the pre-grasp's targets
+    hold_open = u.acquisition.grasp_action(
+        dict(facilitating=u._finger_target["facilitating"].clone())
+    )  # the pre-grasp's targets
     for _ in range(acquisition.GRASP_STEPS):
         _, _, terminated, _, info = env.step(hold_open)
-        fired |= bool(u.grasp_firm().any())
+        fired |= bool(u.acquisition.grasp_firm().any())
     assert not fired
     assert u.bottle.pose.p[0, 2].item() - rest < 0.02  # not lifted
     assert info["fail"].all() and not info["success"].any() and terminated.all()
@@ -85,16 +87,16 @@ def test_switch_waits_for_the_lift_and_a_steady_grasp(env_factory):
 
     def record(step):
         if step < acquisition.LIFT_STEPS - 1:
-            before_end.append(bool(u.grasp_firm().any()))
+            before_end.append(bool(u.acquisition.grasp_firm().any()))
 
     close_and_lift(env, on_step=record)
     assert not any(before_end), "the switch fired before the lift had finished"
-    assert u.grasp_firm().all()
+    assert u.acquisition.grasp_firm().all()
     # open the hand: the bottle drops, so its pose in the hand changes and the switch goes off
-    low, _ = u._finger_limits["facilitating"]
+    low, _ = u.finger_limits["facilitating"]
     for _ in range(5):
-        env.step(u.grasp_action(dict(facilitating=low.expand(1, -1))))
-    assert not u.grasp_firm().any()
+        env.step(u.acquisition.grasp_action(dict(facilitating=low.expand(1, -1))))
+    assert not u.acquisition.grasp_firm().any()
 
 
 @pytest.mark.parametrize("env_id,roles", TABLE_TASKS)
@@ -106,9 +108,9 @@ def test_grasp_env_spaces_and_reward(env_factory, env_id, roles):
         obs, _ = env.reset(seed=0)
         # Appendix B: hand joint positions and velocities, and the object's pose in the hand base frame
         assert obs.shape[-1] == 2 * len(agent.hand_joint_names) + 7
-        assert torch.allclose(obs[0], u.grasp_observation(role)[0])
+        assert torch.allclose(obs[0], u.acquisition.grasp_observation(role)[0])
         assert env.action_space.shape[-1] == len(agent.action_joint_names)
-        _, reward, *_ = env.step(u.grasp_action({role: u._finger_target[role].clone()}))
+        _, reward, *_ = env.step(u.acquisition.grasp_action({role: u._finger_target[role].clone()}))
         # both terms are at their maximum, 1 + 1, while the object has not moved in the hand (the default
         # normalized_dense reward divides by that maximum)
         assert reward.item() == pytest.approx(1.0, abs=0.03)
@@ -154,17 +156,17 @@ def test_tabletop_state_round_trip(env_factory):
     env.reset(seed=1)
     recorded, at = [], acquisition.LIFT_STEPS - 5  # mid-lift
     close_and_lift(env, on_step=lambda step: recorded.append(u.get_state_dict()) if step == at else None)
-    after = (u.get_obs().clone(), u.grasp_firm().clone())
+    after = (u.get_obs().clone(), u.acquisition.grasp_firm().clone())
     assert after[1].all()
     env.reset(seed=3)
     u.set_state_dict(recorded[0])
     for name in ("_lift_step", "_steady_steps", "_lift_path"):
-        buffer = getattr(u, name)
+        buffer = getattr(u.acquisition, name)
         assert torch.equal(buffer.reshape(len(buffer), -1), recorded[0]["task"][name])  # saved as (N, k) rows
-    hold = u.grasp_action(dict(facilitating=u._finger_target["facilitating"].clone()))
+    hold = u.acquisition.grasp_action(dict(facilitating=u._finger_target["facilitating"].clone()))
     for _ in range(acquisition.GRASP_STEPS - 1 - at):  # the steps the scripted episode had left
         env.step(hold)
-    assert torch.equal(u.grasp_firm(), after[1])
+    assert torch.equal(u.acquisition.grasp_firm(), after[1])
     # joint positions and the object's pose in the hand: PhysX does not save its contact caches, so 14 steps
     # of a grasp later they differ by up to ~7 mrad and 0.2 mm (velocities by more); a lost lift step or path
     # would move the base by centimetres
@@ -234,12 +236,14 @@ def test_grasp_actions_are_finger_targets(env_factory):
     env = _grasp_env(env_factory, "BottleCap-v1", ("facilitating",))
     u = env.unwrapped
     env.reset(seed=0)
-    low, high = u._finger_limits["facilitating"]
+    low, high = u.finger_limits["facilitating"]
     for a, expected in [(-1.0, low), (1.0, high), (0.0, (low + high) / 2)]:
         env.step(torch.full(env.action_space.shape, a))
         assert torch.allclose(u._finger_target["facilitating"][0], expected, atol=1e-6)
     target = low + 0.3 * (high - low)
-    assert torch.allclose(u.grasp_action(dict(facilitating=target[None])), torch.full((1, len(low)), -0.4), atol=1e-6)
+    assert torch.allclose(
+        u.acquisition.grasp_action(dict(facilitating=target[None])), torch.full((1, len(low)), -0.4), atol=1e-6
+    )
 
 
 def test_show_renders_an_image_per_annotation(tmp_path):

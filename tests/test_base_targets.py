@@ -21,7 +21,7 @@ def _push_down(env) -> tuple:
     for _ in range(PUSH_STEPS):
         _, _, _, _, info = env.step(action)
         p, q = u._base_target["dominant"]
-        base_p, base_q = u._base_pose("dominant")
+        base_p, base_q = u.base_pose("dominant")
         lead = max(lead, (p - base_p).norm().item())
         rotation = max(rotation, se3.rotation_error(q, base_q).norm().item())
         blocked += int(info["blocked_base_targets"][0])
@@ -35,9 +35,9 @@ def test_a_blocked_base_target_does_not_wind_up(base_targets):
     env = make("BlockInCup-v1", space="sym", base_targets=base_targets, **NO_RANDOMIZATION)
     u = env.unwrapped
     env.reset(seed=0)
-    start_z = u._base_pose("dominant")[0][0, 2].item()
+    start_z = u.base_pose("dominant")[0][0, 2].item()
     lead, rotation, blocked = _push_down(env)
-    travelled = start_z - u._base_pose("dominant")[0][0, 2].item()
+    travelled = start_z - u.base_pose("dominant")[0][0, 2].item()
     env.close()
     assert travelled < 0.6 * PUSH_STEPS * u.base_position_scale  # the base was stopped: the test has a blocked base
     max_p, max_r = u.max_base_lead  # held at the bound when set; the base may move back within the step

@@ -96,7 +96,7 @@ class _ScriptedGrasp:
         start = torch.tensor([[annotation.fingers.get(j, 0.0) for j in names]])
         closed = torch.tensor([[annotation.close.get(j, 0.0) for j in names]])
         self.actions = [
-            u.grasp_action({role: start + min(1.0, (k + 1) / acquisition.CLOSE_STEPS) * (closed - start)})
+            u.acquisition.grasp_action({role: start + min(1.0, (k + 1) / acquisition.CLOSE_STEPS) * (closed - start)})
             for k in range(acquisition.GRASP_STEPS)
         ]
         env.close()

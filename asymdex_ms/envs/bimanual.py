@@ -23,10 +23,13 @@ reward. Everything else lives here once:
   controllers with ``use_target=True``) or the base's current pose ("pose": Eq. 1 as written).
 - domain randomization (``randomization.py``): kwargs ``observation_noise``, ``action_noise`` and
   ``randomize_friction``; each task sets its defaults in ``randomization_defaults``.
-- the acquisition phase (Sec. 4.4, ``asymdex_ms/grasp``): ``start="table"`` puts the objects on a table and
-  the hands at their pre-grasp poses; ``phase="grasp"`` makes the env the grasp task of Appendix B (observe the
-  grasping hands' joints and objects, act on their fingers, bases lifted by a script); ``hand_over`` switches
-  to the interaction phase mid-episode (the two-stage runner).
+- an episode's start and phase are objects the hooks delegate to (``episode.py``): the in-hand start and the
+  interaction phase (the task in its space), or the acquisition phase (Sec. 4.4, ``asymdex_ms/grasp/phase.py``,
+  ``self.acquisition``): ``start="table"`` puts the objects on a table and the hands at their pre-grasp poses;
+  ``phase="grasp"`` makes the env the grasp task of Appendix B; ``hand_over`` switches to the interaction phase
+  mid-episode (the two-stage runner).
+- per-episode tensors are declared once (``episode_buffers``: name -> ``episode.Buffer``): allocated, zeroed at
+  reset and saved with the state by the base.
 """
 
 import inspect
@@ -47,6 +50,7 @@ from mani_skill.utils.structs.types import GPUMemoryConfig, SimConfig
 
 from asymdex_ms.envs import se3, spaces
 from asymdex_ms.envs.building import place_at_rest
+from asymdex_ms.envs.episode import InHandStart, InteractionPhase, allocate_buffers, zero_buffers
 from asymdex_ms.envs.grasps import load_grasps
 from asymdex_ms.envs.randomization import (
     ACTION_NOISE,
@@ -56,14 +60,14 @@ from asymdex_ms.envs.randomization import (
 )
 from asymdex_ms.envs.relative_control import relative_pose, split_relative_command
 from asymdex_ms.envs.spaces import POSE, ROLES, Component
-from asymdex_ms.grasp.phase import ACQUISITION_BUFFERS, GraspPhase
+from asymdex_ms.grasp.phase import acquisition_for
 
 # What a base command (world or Eq. 1) moves, the kwarg ``base_targets``: the previous base target ("target", as
 # ManiSkill's delta controllers with use_target=True) or the base's current pose ("pose", Eq. 1 as written).
 BASE_TARGETS = ("target", "pose")
 
 
-class BimanualEnv(GraspPhase, BaseEnv):
+class BimanualEnv(BaseEnv):
     """Base class; see the module docstring. Subclasses set ``SUPPORTED_ROBOTS`` and the hooks."""
 
     SUPPORTED_REWARD_MODES = ["normalized_dense", "dense", "sparse", "none"]
@@ -93,7 +97,13 @@ class BimanualEnv(GraspPhase, BaseEnv):
     reward_weights: tuple = (1.0, 2.0, 0.005, 10.0)
     progress_bound = 0.0  # the largest R_progress (0 where it is a negative distance)
     randomization_defaults = dict(observation_noise=False, action_noise=False, randomize_friction=False)
-    episode_buffers: tuple = ()  # names of (N, ...) tensors a task keeps per episode; saved with the state
+    episode_buffers: dict = {}  # name -> episode.Buffer: the (N, ...) tensors a task keeps per episode
+    # The tabletop start (start="table"): role -> OnTable for each object a hand must grasp from the table
+    # (tasks without it have only the in-hand start), the table top's height and its box.
+    table_starts: dict = {}
+    table_top = 0.3
+    table_center = (0.5, 0.25)
+    table_half_size = (0.3, 0.45, 0.05)
 
     def __init__(
         self,
@@ -115,7 +125,12 @@ class BimanualEnv(GraspPhase, BaseEnv):
             raise ValueError(
                 f"{type(self).__name__} does not support robot_uids={robot_uids!r}; valid: {self.SUPPORTED_ROBOTS}"
             )
-        self._configure_acquisition(start, phase, grasp_roles)
+        self.start = start
+        self.acquisition = acquisition_for(self, start, phase, grasp_roles)  # None with the in-hand start
+        self._start = self.acquisition or InHandStart(self)
+        self._interaction = InteractionPhase(self)
+        self._start_phase = self.acquisition if phase == "grasp" else self._interaction
+        self._phase, self._phase_switched_back = self._start_phase, False
         chosen = dict(
             observation_noise=observation_noise, action_noise=action_noise, randomize_friction=randomize_friction
         )
@@ -201,25 +216,14 @@ class BimanualEnv(GraspPhase, BaseEnv):
         self._configure_phase()
 
     def _configure_phase(self):
-        """What this phase observes and acts on: the space's components, or in the grasp phase each grasping
-        hand's joints and object and its fingers."""
-        if self.phase == "grasp":
-            self._observed = [f"{role}_grasp" for role in self.grasp_roles]
-            self._action_sizes = {f"{r}_fingers": len(self._role(r).action_joint_names) for r in self.grasp_roles}
-            return
-        self._observed = [
-            name for name in self.space.observation if self.obs_joint_velocities or not name.endswith("_qvel")
-        ]
-        self._action_sizes = spaces.action_sizes(
-            self.space, len(self.dominant.action_joint_names), len(self.facilitating.action_joint_names)
-        )
+        """What this phase acts on (named parts of the flat action and their sizes)."""
+        self._action_sizes = self._phase.action_sizes()
 
     def _load_scene(self, options: dict):
         self.ground = build_ground(self.scene)
         self._allocate_targets()
-        self.grasps = load_grasps(self.grasp_name, self.grasp_seeds, self._open_qpos, self.grasp_command)
-        if self.start == "table":
-            self._load_table()
+        self.grasps = load_grasps(self.grasp_name, self.grasp_seeds, self.open_qpos, self.grasp_command)
+        self._start.load()
         self._load_objects(options)
         if self.randomize_friction:  # before the GPU sim is set up, which fixes each shape's material
             hands = [link for role in ROLES for link in self._role(role).robot.links]
@@ -236,17 +240,16 @@ class BimanualEnv(GraspPhase, BaseEnv):
         with torch.device(self.device):
             for role in ROLES:
                 root, p, q = self._role(role).root_qpos_for_start(self.hand_starts[role].sample(len(env_idx)))
-                self._base_joint_target[role][env_idx] = root
-                self._base_target[role][0][env_idx] = p
-                self._base_target[role][1][env_idx] = q
+                self.place_base(role, env_idx, root, p, q)
                 self._unreachable[role][env_idx] = False
                 self._blocked[role][env_idx] = False
             self._prev_action[env_idx] = 0.0
-            if self.start == "table":
-                self._return_to_start_phase()
-                self.start_at_pregrasps(env_idx)
-            else:
-                self.start_in_grasps(self.grasps, env_idx)
+            for owner, buffers in self._buffers():
+                zero_buffers(owner, buffers, env_idx)
+            if self._phase is not self._start_phase:  # a reset after hand_over returns to the start's phase
+                self._enter_phase(self._start_phase)
+                self._phase_switched_back = True
+            self._start.initialize(env_idx)
             if self.randomize_friction:
                 self._friction.sample(env_idx, self.noise_generator)
             self._draw_observation_noise(env_idx)
@@ -260,15 +263,20 @@ class BimanualEnv(GraspPhase, BaseEnv):
             for role in ROLES:
                 grasp = grasps.get(role)
                 p, q = self._base_target[role][0][env_idx], self._base_target[role][1][env_idx]
-                qpos = grasp.hand_qpos if grasp else self._open_qpos[role]
-                self._set_hand(role, env_idx, qpos, grasp.finger_targets if grasp else {})
+                qpos = grasp.hand_qpos if grasp else self.open_qpos[role]
+                self.set_hand(role, env_idx, qpos, grasp.finger_targets if grasp else {})
                 if grasp:
                     obj = torch.tensor(grasp.object_in_base).expand(b, -1)
                     pose = Pose.create_from_pq(*se3.pose_mul(p, q, obj[:, :3], obj[:, 3:]))
                     place_at_rest(getattr(self, f"{role}_object"), pose)
             self._place_contents(env_idx)
 
-    def _set_hand(self, role: str, env_idx: torch.Tensor, qpos: dict, targets: dict):
+    def place_base(self, role: str, env_idx: torch.Tensor, root: torch.Tensor, p: torch.Tensor, q: torch.Tensor):
+        """Set a hand's base joint target ``root`` and base pose target (p, q) for the envs ``env_idx``."""
+        self._base_joint_target[role][env_idx] = root
+        self._base_target[role][0][env_idx], self._base_target[role][1][env_idx] = p, q
+
+    def set_hand(self, role: str, env_idx: torch.Tensor, qpos: dict, targets: dict):
         """Put a hand at its base target with hand joints ``qpos``, at rest, finger targets ``targets`` (0 if
         absent)."""
         agent, b = self._role(role), len(env_idx)
@@ -276,7 +284,7 @@ class BimanualEnv(GraspPhase, BaseEnv):
         agent.robot.set_qpos(agent.compose_qpos(self._base_joint_target[role][env_idx], hand_qpos.expand(b, -1)))
         agent.robot.set_qvel(torch.zeros(b, agent.robot.max_dof, device=self.device))
         target = torch.tensor([targets.get(j, 0.0) for j in agent.action_joint_names], device=self.device)
-        low, high = self._finger_limits[role]
+        low, high = self.finger_limits[role]
         self._finger_target[role][env_idx] = torch.maximum(torch.minimum(target, high), low)
 
     def _place_contents(self, env_idx: torch.Tensor):
@@ -292,10 +300,10 @@ class BimanualEnv(GraspPhase, BaseEnv):
             self._unreachable = {r: torch.zeros(n, dtype=torch.bool) for r in ROLES}
             self._blocked = {r: torch.zeros(n, dtype=torch.bool) for r in ROLES}
             self._prev_action = torch.zeros(n, sum(self._action_sizes.values()))
-        self._finger_limits = {r: self._role(r).finger_target_limits() for r in ROLES}
-        self._open_qpos = {r: self._role(r).open_hand_qpos() for r in ROLES}
-        if self.start == "table":
-            self._allocate_acquisition_buffers()
+        self.finger_limits = {r: self._role(r).finger_target_limits() for r in ROLES}
+        self.open_qpos = {r: self._role(r).open_hand_qpos() for r in ROLES}
+        for owner, buffers in self._buffers():
+            allocate_buffers(owner, buffers, n, self.device)
 
     # ------------------------------------------------------------------ actions
     def _checked_action(self, action) -> torch.Tensor:
@@ -303,7 +311,7 @@ class BimanualEnv(GraspPhase, BaseEnv):
         as it was: a wrong shape, a NaN, or something that is not an array."""
         n, d = self.num_envs, self.single_action_space.shape[0]
         takes = f"({n}, {d})" + (f" or ({d},)" if n == 1 else "")
-        where = f"space {self.space.name!r}" if self.phase == "interact" else "the grasp phase"
+        where = self._phase.describe()
         try:
             action = (
                 action.detach() if torch.is_tensor(action) else torch.as_tensor(np.asarray(action, dtype=np.float32))
@@ -335,23 +343,19 @@ class BimanualEnv(GraspPhase, BaseEnv):
         parts = spaces.split_action(executed, self._action_sizes)
         for role in ROLES:
             if f"{role}_fingers" in parts:
-                low, high = self._finger_limits[role]
-                if self.phase == "grasp":  # Appendix B: the grasp policy outputs the finger targets themselves
-                    target = low + (parts[f"{role}_fingers"] + 1) / 2 * (high - low)
-                else:
-                    target = self._finger_target[role] + self.finger_action_scale * parts[f"{role}_fingers"]
+                low, high = self.finger_limits[role]
+                target = self._phase.finger_target(role, parts[f"{role}_fingers"])
                 self._finger_target[role] = torch.maximum(torch.minimum(target, high), low)
-        if self.phase == "grasp":
-            self._lift_bases()
+        self._base_target.update(self._phase.scripted_base_targets())
         commanded = [r for r in ROLES if "relative_base" in parts or f"{r}_base" in parts]
         if self.base_targets == "pose":  # Eq. 1 as written: the command moves the base from where it is
             for role in commanded:
-                self._base_target[role] = self._base_pose(role)
+                self._base_target[role] = self.base_pose(role)
         if "relative_base" in parts:
             rel = parts["relative_base"]
             W = split_relative_command(
                 self._P_f(),
-                self._base_pose("dominant"),
+                self.base_pose("dominant"),
                 self.base_position_scale * rel[:, :3],
                 self.base_rotation_scale * rel[:, 3:],
                 self.alpha,
@@ -382,7 +386,7 @@ class BimanualEnv(GraspPhase, BaseEnv):
         """The base target (p, q) pulled back to within ``max_base_lead`` of the real base, and where it was
         pulled: a base that a contact blocks keeps a target just ahead of it, not one that runs away."""
         max_p, max_r = self.max_base_lead
-        base_p, base_q = self._base_pose(role)
+        base_p, base_q = self.base_pose(role)
         lead = p - base_p
         distance = lead.norm(dim=-1, keepdim=True)
         turn = se3.rotation_error(q, base_q)  # world rotation vector from the base to the target
@@ -397,11 +401,10 @@ class BimanualEnv(GraspPhase, BaseEnv):
         return (p, torch.where(angle > max_r, bounded_q, q)), blocked
 
     def _after_step(self):
-        """What follows every control step: the task's buffers, the grasp phase's steadiness count, and the
-        observation noise of the step's observation."""
+        """What follows every control step: the task's buffers, the phase's (the grasp phase's steadiness count),
+        and the observation noise of the step's observation."""
         self._after_control_step_state()
-        if self.phase == "grasp":
-            self._track_grasp_steadiness()
+        self._phase.after_step()
         self._draw_observation_noise()
 
     def _after_control_step_state(self):
@@ -415,7 +418,7 @@ class BimanualEnv(GraspPhase, BaseEnv):
             self._noise_seed = int(np.atleast_1d(seed)[0])
             self._noise_generator = None
         obs, info = super().reset(seed=seed, options=options)
-        if self._phase_switched_back:  # a reset after hand_over is back in the grasp phase
+        if self._phase_switched_back:  # a reset after hand_over is back in the start's phase
             self.update_obs_space(common.to_cpu_tensor(obs))
             self._phase_switched_back = False
         return obs, info
@@ -455,10 +458,7 @@ class BimanualEnv(GraspPhase, BaseEnv):
             self.noise_generator.set_state(state["generator"])
 
     def get_info(self):
-        if self.phase == "grasp":
-            info = dict(elapsed_steps=self.elapsed_steps.clone(), **self.evaluate_grasp())
-        else:
-            info = super().get_info()
+        info = dict(elapsed_steps=self.elapsed_steps.clone(), **self._phase.evaluate())
         # how many of the two hands got a base target they could not reach in the last control step
         info["unreachable_base_targets"] = sum(self._unreachable[role].int() for role in ROLES)
         # and how many had their target pulled back to ``max_base_lead`` ahead of the base (blocked by a contact)
@@ -475,9 +475,19 @@ class BimanualEnv(GraspPhase, BaseEnv):
         return bodies
 
     # ------------------------------------------------------------------ poses
-    def _base_pose(self, role: str):
+    def base_pose(self, role: str):
+        """A hand base's world pose (p, q)."""
         pose = self._role(role).base_link.pose
         return pose.p, pose.q
+
+    def held_object(self, role: str):
+        """The object a role holds or manipulates (``dominant_object`` / ``facilitating_object``)."""
+        return getattr(self, f"{role}_object")
+
+    def object_in_hand(self, role: str) -> torch.Tensor:
+        """(N, 7) pose of a role's object in its hand base frame."""
+        obj = self.held_object(role).pose
+        return torch.cat(relative_pose(*self.base_pose(role), obj.p, obj.q), dim=-1)
 
     def _P_f(self):
         pose = self.facilitating_object.pose
@@ -492,7 +502,7 @@ class BimanualEnv(GraspPhase, BaseEnv):
             return torch.cat([p, q], dim=-1)
 
         def world(role):
-            return lambda: pose(*self._base_pose(role))
+            return lambda: pose(*self.base_pose(role))
 
         def held(role):
             return lambda: pose(getattr(self, f"{role}_object").pose.p, getattr(self, f"{role}_object").pose.q)
@@ -505,16 +515,15 @@ class BimanualEnv(GraspPhase, BaseEnv):
             out[f"{role}_qvel"] = Component(agent.hand_qvel, joints, None)
             out[f"{role}_base"] = Component(world(role), POSE, "hand_pose")
             out[f"{role}_object"] = Component(held(role), POSE, "object_pose")
-            out[f"{role}_grasp"] = Component(lambda role=role: self.grasp_state(role), 2 * joints + POSE, "grasp")
         d_obj = self.dominant_object
         out["dominant_base_in_P_f"] = Component(
-            lambda: pose(*relative_pose(*self._P_f(), *self._base_pose("dominant"))), POSE, "hand_pose"
+            lambda: pose(*relative_pose(*self._P_f(), *self.base_pose("dominant"))), POSE, "hand_pose"
         )
         out["dominant_object_in_P_f"] = Component(
             lambda: pose(*relative_pose(*self._P_f(), d_obj.pose.p, d_obj.pose.q)), POSE, "object_pose"
         )
         out["facilitating_object_in_facilitating_base"] = Component(
-            lambda: self._object_in_hand("facilitating"), POSE, "object_pose"
+            lambda: self.object_in_hand("facilitating"), POSE, "object_pose"
         )
         return out
 
@@ -530,8 +539,7 @@ class BimanualEnv(GraspPhase, BaseEnv):
     def _select_observers(self):
         """The components this phase observes, picked once per scene (and phase) rather than on every step, and
         their observation noise (drawn for every env)."""
-        components = self.observation_components()
-        self._observers = {name: components[name] for name in self._observed}
+        self._observers = self._phase.observers()
         self._observation_noise = {}
         self._draw_observation_noise()
 
@@ -560,14 +568,14 @@ class BimanualEnv(GraspPhase, BaseEnv):
 
     def _get_obs_extra(self, info: dict):
         obs = {name: self.observed(name) for name in self._observers}
-        if self.obs_previous_action and self.phase != "grasp":
+        if self.obs_previous_action and self._phase.observes_previous_action:
             obs["prev_action"] = self._prev_action.clone()
         return obs
 
     # ------------------------------------------------------------------ state
-    def _saved_buffers(self) -> tuple:
-        """The per-episode tensors the state holds: the task's, and the grasp phase's on the table."""
-        return self.episode_buffers + (ACQUISITION_BUFFERS if self.start == "table" else ())
+    def _buffers(self) -> tuple:
+        """The per-episode tensors, as (owner, name -> Buffer): the task's and its start's (the acquisition's)."""
+        return ((self, self.episode_buffers), (self._start, self._start.episode_buffers))
 
     def get_state_dict(self):
         state = super().get_state_dict()
@@ -578,7 +586,7 @@ class BimanualEnv(GraspPhase, BaseEnv):
             **{f"{r}_finger_target": self._finger_target[r].clone() for r in ROLES},
             **{f"{r}_unreachable": _rows(self._unreachable[r]) for r in ROLES},
             **{f"{r}_blocked": _rows(self._blocked[r]) for r in ROLES},
-            **{name: _rows(getattr(self, name)) for name in self._saved_buffers()},
+            **{name: _rows(getattr(owner, name)) for owner, buffers in self._buffers() for name in buffers},
         )
         if self._observation_noise:
             state["task"]["observation_noise"] = {
@@ -611,9 +619,10 @@ class BimanualEnv(GraspPhase, BaseEnv):
             self._base_joint_target[r][idx] = task[f"{r}_base_joint_target"]
             self._unreachable[r][idx] = task[f"{r}_unreachable"].reshape(-1)
             self._blocked[r][idx] = task[f"{r}_blocked"].reshape(-1)
-        for name in self._saved_buffers():
-            buffer = getattr(self, name)
-            buffer[idx] = task[name].reshape(-1, *buffer.shape[1:])
+        for owner, buffers in self._buffers():
+            for name in buffers:
+                buffer = getattr(owner, name)
+                buffer[idx] = task[name].reshape(-1, *buffer.shape[1:])
         for name, noise in self._observation_noise.items():
             noise[idx] = task["observation_noise"][name]
         if self.randomize_friction:
@@ -664,21 +673,34 @@ class BimanualEnv(GraspPhase, BaseEnv):
         raise NotImplementedError
 
     def compute_dense_reward(self, obs, action, info):
-        if self.phase == "grasp":
-            return self.grasp_reward()
-        a1, a2, a3, a4 = self.reward_weights
-        return (
-            a1 * self.hand_distance_reward(info)
-            + a2 * self.progress_reward(info)
-            - a3 * self.action_penalty(action)
-            + a4 * info["success"].float()
-        )
+        return self._phase.dense_reward(obs, action, info)
 
     def compute_normalized_dense_reward(self, obs, action, info):
-        if self.phase == "grasp":  # each hand's R_rel_pos + R_rel_rot is at most 2
-            return self.grasp_reward() / (2 * len(self.grasp_roles))
-        a1, a2, _, a4 = self.reward_weights
-        return self.compute_dense_reward(obs, action, info) / (a1 + a2 * self.progress_bound + a4)
+        return self._phase.normalized_dense_reward(obs, action, info)
+
+    # ------------------------------------------------------------------ phases
+    @property
+    def phase(self) -> str:
+        """The phase this env is in: "interact" (the task) or "grasp" (the acquisition's grasp phase)."""
+        return "interact" if self._phase is self._interaction else "grasp"
+
+    def hand_over(self):
+        """Switch every env from the grasp phase to the interaction phase, mid-episode: the targets the grasp
+        left are kept; the observation (and observation space), the action space, the reward and the evaluation
+        become the task's. The next reset returns to the grasp phase. Call it on the unwrapped env (wrappers
+        keep the spaces they saw)."""
+        if self._phase is self._interaction:
+            raise ValueError("hand_over switches from the grasp phase; this env is already in the interaction phase")
+        self._enter_phase(self._interaction)
+        self.update_obs_space(common.to_cpu_tensor(self.get_obs()))
+
+    def _enter_phase(self, phase):
+        self._phase = phase
+        self._configure_phase()
+        self._select_observers()
+        self._prev_action = torch.zeros(self.num_envs, sum(self._action_sizes.values()), device=self.device)
+        self.single_action_space = gym.spaces.Box(-1.0, 1.0, (sum(self._action_sizes.values()),), np.float32)
+        self.action_space = gym.vector.utils.batch_space(self.single_action_space, self.num_envs)
 
     # ------------------------------------------------------------------ helpers for tasks
     def held_object_fell(self) -> torch.Tensor:

@@ -104,7 +104,7 @@ def synthesize(
     for role in u.hand_starts:  # grasps are made with the hands at their nominal poses
         with torch.device(u.device):
             root, p, q = getattr(u, role).root_qpos_for_start(u.hand_starts[role].nominal())
-        u._base_joint_target[role], u._base_target[role] = root, (p, q)
+        u.place_base(role, torch.arange(u.num_envs), root, p, q)
     seeds = {role: from_seed(seed, getattr(u, role).open_hand_qpos()) for role, seed in u.grasp_seeds.items()}
     u.start_in_grasps(seeds)
     objs = {role: getattr(u, f"{role}_object") for role in seeds}

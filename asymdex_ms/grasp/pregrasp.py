@@ -50,16 +50,16 @@ def close_and_lift(env, on_step=None) -> torch.Tensor:
     base. ``env``: a (wrapped) env with start="table", phase="grasp", already reset. Returns the firm-grasp
     test at the end, (N, len(grasp_roles)); ``on_step(step)`` is called after every step."""
     u = env.unwrapped
-    start, closed = {}, {}
-    for role in u.grasp_roles:
-        agent, annotation = getattr(u, role), u.pregrasps[role]
+    grasping, start, closed = u.acquisition, {}, {}
+    for role in grasping.grasp_roles:
+        agent, annotation = getattr(u, role), grasping.pregrasps[role]
         names = agent.action_joint_names
         start[role] = torch.tensor([annotation.fingers.get(j, 0.0) for j in names], device=u.device)
         closed[role] = torch.tensor([annotation.close.get(j, 0.0) for j in names], device=u.device)
     for step in range(acquisition.GRASP_STEPS):
         share = min(1.0, (step + 1) / acquisition.CLOSE_STEPS)
-        targets = {r: (start[r] + share * (closed[r] - start[r])).expand(u.num_envs, -1) for r in u.grasp_roles}
-        env.step(u.grasp_action(targets))
+        targets = {r: (start[r] + share * (closed[r] - start[r])).expand(u.num_envs, -1) for r in grasping.grasp_roles}
+        env.step(grasping.grasp_action(targets))
         if on_step:
             on_step(step)
-    return u.grasp_firm()
+    return grasping.grasp_firm()

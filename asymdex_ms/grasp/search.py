@@ -60,7 +60,7 @@ def _perturb(annotation: PreGrasp, rng, position: float, joints: float, limits: 
 def score(env, role: str, annotation: PreGrasp, seeds: int) -> tuple:
     """(firm grasps, lowest lift of the object in m) of the scripted closing over ``seeds`` episodes."""
     u = env.unwrapped
-    u.set_pregrasp(role, annotation)
+    u.acquisition.set_pregrasp(role, annotation)
     firm, lifts = 0, []
     for seed in range(seeds):
         env.reset(seed=seed)
@@ -79,7 +79,7 @@ def search(args: Args) -> dict:
     cli.check_writable(args.out)
     env = gym.make(args.env_id, start="table", phase="grasp", grasp_roles=args.role, num_envs=1, sim_backend="cpu")
     u = env.unwrapped
-    start = PreGrasp(**json.loads(args.start.read_text())) if args.start else u.pregrasps[args.role]
+    start = PreGrasp(**json.loads(args.start.read_text())) if args.start else u.acquisition.pregrasps[args.role]
     agent = getattr(u, args.role)
     limits = dict(zip(agent.robot.active_joints_map, agent.robot.get_qlimits()[0].tolist()))
     rng = np.random.default_rng(args.search_seed)

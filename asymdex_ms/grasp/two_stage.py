@@ -15,7 +15,7 @@ Each stage's budget is a whole number of PPO batches; the last stage takes what 
 method trains for exactly the same number of env steps.
 
 Pipeline evaluation: reset from the table; run the grasp policies (all grasping hands at once) through the
-grasp phase; switch to the interaction policy where the firm-grasp test passes (``BimanualEnv.grasp_firm``:
+grasp phase; switch to the interaction policy where the firm-grasp test passes (``Acquisition.grasp_firm``:
 the lift finished, each object 5 cm above where it rested and steady in its hand for 10 steps); an episode
 succeeds if it switched and the task then succeeds within the task's episode length. A monolithic run is
 evaluated on its own env (success at any step of ``GRASP_STEPS`` + the task's length).
@@ -182,8 +182,11 @@ def run_pipeline(
     kwargs = dict(interaction_kwargs, start="table", phase="grasp", num_envs=1, sim_backend="cpu", obs_mode="state")
     env = gym.make(env_id, **kwargs)
     u = env.unwrapped
-    if set(grasp_agents) != set(u.grasp_roles):
-        raise ValueError(f"{env_id} grasps with {list(u.grasp_roles)}; got grasp policies for {sorted(grasp_agents)}")
+    grasping = u.acquisition
+    if set(grasp_agents) != set(grasping.grasp_roles):
+        raise ValueError(
+            f"{env_id} grasps with {list(grasping.grasp_roles)}; got grasp policies for {sorted(grasp_agents)}"
+        )
     u.reset(seed=seed)
     u.hand_over()  # check, before any episode, that the interaction policy fits the interaction phase
     if u.get_obs().shape[-1] != interaction_agent.obs_rms.mean.shape[0]:
@@ -197,9 +200,11 @@ def run_pipeline(
         u.reset(seed=seed + 10_000 + episode)
         with torch.no_grad():
             for _ in range(acquisition.GRASP_STEPS):
-                action = [grasp_agents[r].act(u.grasp_observation(r), deterministic=True) for r in u.grasp_roles]
+                action = [
+                    grasp_agents[r].act(grasping.grasp_observation(r), deterministic=True) for r in grasping.grasp_roles
+                ]
                 u.step(torch.cat(action, dim=-1))
-            firm = bool(u.grasp_firm().all())
+            firm = bool(grasping.grasp_firm().all())
             success = False
             if firm:
                 u.hand_over()

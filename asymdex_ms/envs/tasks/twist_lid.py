@@ -6,6 +6,7 @@ from mani_skill.utils.registration import register_env
 from asymdex_ms.envs import se3
 from asymdex_ms.envs.arm_bimanual import ArmBimanualEnv, standing_on_palm
 from asymdex_ms.envs.bimanual import ArmStart
+from asymdex_ms.envs.episode import Buffer
 from asymdex_ms.envs.tasks.common import ALONG_Z, HALF_PI
 
 # Cylinders in SAPIEN run along x; this pose turns them along the jar's z axis.
@@ -58,7 +59,11 @@ class TwistLidEnv(ArmBimanualEnv):
     orient_weight, twist_weight, penalty_weight = 0.5, 20.0, 10.0
     max_twist_reward = 0.1  # rad per step (6 rad/s) counted in R_twist at most, so the reward stays bounded
     progress_bound = orient_weight + twist_weight * max_twist_reward
-    episode_buffers = ("lid_turned", "lid_delta", "_lid_previous")
+    episode_buffers = dict(
+        lid_turned=Buffer(),  # accumulated lid angle this episode (rad, + opens)
+        lid_delta=Buffer(),  # the lid's turn during the last control step (R_twist)
+        _lid_previous=Buffer(),  # the lid joint's reading after the last control step
+    )
     hand_starts = dict(
         dominant=ArmStart(
             q=(0.1, 0.5, 0.0, HALF_PI + 0.55, 0.75, -1.5, -HALF_PI - 0.2),
@@ -108,18 +113,6 @@ class TwistLidEnv(ArmBimanualEnv):
         self.jar_articulation = jar
         self.jar, self.lid = jar.links
         self.dominant_object, self.facilitating_object = self.lid, self.jar
-        n = self.num_envs
-        self.lid_turned = torch.zeros(n, device=self.device)
-        """accumulated lid angle this episode (rad, + opens)"""
-        self.lid_delta = torch.zeros(n, device=self.device)
-        """the lid's turn during the last control step (R_twist)"""
-        self._lid_previous = torch.zeros(n, device=self.device)
-
-    def _initialize_episode(self, env_idx: torch.Tensor, options: dict):
-        super()._initialize_episode(env_idx, options)
-        self.lid_turned[env_idx] = 0.0
-        self.lid_delta[env_idx] = 0.0
-        self._lid_previous[env_idx] = 0.0
 
     def _after_control_step_state(self):
         # The joint reading may wrap at +-pi; a lid turns far less than pi in one control step.
