@@ -25,6 +25,7 @@ paper's Fig. 4. The paper reports five seeds; ``baselines/experiments/`` holds i
 """
 
 import csv
+import importlib.util
 import json
 import os
 import time
@@ -95,6 +96,13 @@ class Args:
     """local Ray: CPUs it may use (default: every core)"""
     out: str = "experiments"
     """where trial run dirs, tables and curves go (on a shared path for a cluster)"""
+    track: bool = False
+    """log every trial to Weights & Biases too (pip install wandb), grouped by the grid; TensorBoard is always
+    written in each trial's run dir"""
+    wandb_project: str = "asymdex_ms"
+    """with --track: the W&B project"""
+    wandb_entity: Optional[str] = None
+    """with --track: the W&B entity"""
     config: Optional[str] = None
     """a JSON file of these settings (e.g. baselines/experiments/table1_paper.json); flags given override it"""
 
@@ -117,7 +125,7 @@ def run_trial(trial: Trial, settings: dict, out: str, board=None) -> dict:
     if done.exists():
         return json.loads(done.read_text())
     if settings["grid"] == "table2":
-        result = _two_stage_trial(trial, settings, run_dir)
+        result = _two_stage_trial(trial, settings, run_dir, board)
     else:
         result = _ppo_trial(trial, settings, run_dir, board)
     tmp = done.with_suffix(".json.tmp")
@@ -141,10 +149,10 @@ def _ppo_trial(trial: Trial, settings: dict, run_dir: Path, board) -> dict:
             sim_backend=settings["sim_backend"],
             eval_freq=settings["eval_freq"],
             num_eval_episodes=settings["eval_episodes"],
+            **settings["tracking"],
             **({"num_steps": settings["num_steps"]} if settings["num_steps"] else {}),
         )
-    report = None if board is None else (lambda row: board.report.remote(trial.name, row))
-    ppo.train(args, on_update=report)
+    ppo.train(args, on_update=_reporter(trial, board))
     agent, run_args = ppo.load_agent(run_dir / "checkpoints" / "latest.pt")
     return dict(
         trial=asdict(trial),
@@ -153,7 +161,12 @@ def _ppo_trial(trial: Trial, settings: dict, run_dir: Path, board) -> dict:
     )
 
 
-def _two_stage_trial(trial: Trial, settings: dict, run_dir: Path) -> dict:
+def _reporter(trial: Trial, board):
+    """What sends a trial's update rows to the progress board (None without one)."""
+    return None if board is None else (lambda row: board.report.remote(trial.name, row))
+
+
+def _two_stage_trial(trial: Trial, settings: dict, run_dir: Path, board) -> dict:
     """Table 2's trial: every stage of the method (a trained stage is skipped, an interrupted one resumes), then
     the pipeline evaluated from the table; the curves are the stages' one after the other."""
     from asymdex_ms.grasp import two_stage
@@ -166,9 +179,12 @@ def _two_stage_trial(trial: Trial, settings: dict, run_dir: Path) -> dict:
         num_envs=settings["num_envs"],
         seed=trial.seed,
         runs_dir=str(run_dir.parent),
+        sim_backend=settings["sim_backend"],
+        **settings["tracking"],
         **({"num_steps": settings["num_steps"]} if settings["num_steps"] else {}),
     )
-    two_stage.train(train)  # into <out>/trials/<task>__<method>__<seed>: the trial's run dir
+    # into <out>/trials/<task>__<method>__<seed>: the trial's run dir
+    two_stage.train(train, on_update=_reporter(trial, board))
     evaluation = two_stage.evaluate(
         two_stage.Evaluate(run=str(run_dir), episodes=settings["eval_episodes"], seed=trial.seed)
     )
@@ -208,6 +224,9 @@ def _settings(args: Args) -> dict:
         sim_backend=args.sim_backend,
         eval_episodes=args.eval_episodes,
         eval_freq=args.eval_freq,
+        tracking=dict(
+            track=args.track, wandb_project=args.wandb_project, wandb_entity=args.wandb_entity, wandb_group=args.grid
+        ),
     )
 
 
@@ -255,6 +274,8 @@ def check(args: Args) -> list:
             raise UserError(f"--{name.replace('_', '-')} must be at least 1, got {getattr(args, name)}")
     if args.eval_freq < 0:
         raise UserError(f"--eval-freq must be 0 or more, got {args.eval_freq}")
+    if args.track and importlib.util.find_spec("wandb") is None:
+        raise UserError("--track logs to Weights & Biases, which is not installed: pip install wandb")
     cli.check_can_make_dir(Path(args.out))
     variants = args.methods if args.grid == "table2" else args.spaces
     return [Trial(t, v, seed) for t in chosen for v in variants for seed in range(1, args.seeds + 1)]
@@ -307,7 +328,8 @@ def _show(trials, results, failed, reports):
     for name in running:
         row = reports[name]
         success = row.get("success_once")
-        line += f"\n  {name}: {row['global_step']} steps, success {success if success != '' else '-'}"
+        stage = f"stage {row['stage']}, " if "stage" in row else ""
+        line += f"\n  {name}: {stage}{row['global_step']} steps, success {success if success != '' else '-'}"
     print(line, flush=True)
 
 

@@ -22,11 +22,13 @@ SIGTERM; never after an error, so a failed update cannot overwrite the last good
 import ast
 import csv
 import fcntl
+import importlib.util
 import json
 import os
 import random
 import shutil
 import time
+import uuid
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import Callable, Literal, Optional
@@ -117,6 +119,15 @@ class Args:
     every time"""
     env_kwargs: dict = field(default_factory=dict)
     """extra kwargs for gym.make as NAME VALUE pairs, e.g. --env-kwargs observation_noise False start table"""
+    track: bool = False
+    """also log the run to Weights & Biases (pip install wandb; TensorBoard is always written): the TensorBoard
+    scalars and the config, one W&B run per run dir, which a resumed run continues"""
+    wandb_project: str = "asymdex_ms"
+    """with --track: the W&B project"""
+    wandb_entity: Optional[str] = None
+    """with --track: the W&B entity (team or user; default: yours)"""
+    wandb_group: Optional[str] = None
+    """with --track: the W&B group, also the start of the run's W&B name (the experiment grid: the grid's name)"""
 
 
 def check_args(args: Args):
@@ -146,6 +157,8 @@ def check_args(args: Args):
     if args.sim_backend not in ("auto", "cpu", "gpu"):
         raise UserError(f"--sim-backend must be one of ['auto', 'cpu', 'gpu'], got {args.sim_backend!r}")
     cli.check_env_id(args.env_id)
+    if args.track and importlib.util.find_spec("wandb") is None:
+        raise UserError("--track logs to Weights & Biases, which is not installed: pip install wandb")
 
 
 def resolved(args: Args) -> Args:
@@ -428,12 +441,13 @@ class Logs:
 
     eval_fields = ["global_step", "update", "success_rate", "success_rate_se", "return", "episodes"]
 
-    def __init__(self, run_dir: Path, update: int, global_step: int):
+    def __init__(self, run_dir: Path, update: int, global_step: int, args: Args):
         if update == 0:
             for stale in run_dir.glob("events.out.tfevents.*"):  # a run dir with no checkpoint holds no run
                 stale.unlink()
         self.csv_file, self.csv = _restart_csv(run_dir / "progress.csv", self.fields, update)
         self.eval_file, self.eval_csv = _restart_csv(run_dir / "eval.csv", self.eval_fields, update)
+        self.wandb = _start_wandb(args, run_dir) if args.track else None  # before the writer, which it mirrors
         self.writer = SummaryWriter(str(run_dir), purge_step=global_step + 1 if update > 0 else None)
 
     def write(self, row: dict, rollout_steps_per_s: float):
@@ -462,6 +476,33 @@ class Logs:
         self.writer.close()
         self.csv_file.close()
         self.eval_file.close()
+        if self.wandb is not None:
+            self.wandb.finish()
+
+
+def _start_wandb(args: Args, run_dir: Path):
+    """A W&B run mirroring the run dir's TensorBoard events (CleanRL's ``sync_tensorboard``), its id kept in the run
+    dir so that a resumed run continues the same W&B run."""
+    import wandb
+
+    id_file = run_dir / "wandb_id.txt"
+    if not id_file.exists():
+        tmp = id_file.with_suffix(".tmp")
+        tmp.write_text(uuid.uuid4().hex[:12])
+        os.replace(tmp, id_file)
+    return wandb.init(
+        project=args.wandb_project,
+        entity=args.wandb_entity,
+        group=args.wandb_group,
+        name=args.exp_name if args.wandb_group is None else f"{args.wandb_group}/{args.exp_name}",
+        id=id_file.read_text().strip(),
+        resume="allow",
+        config=asdict(args),
+        dir=str(run_dir),
+        sync_tensorboard=True,
+        monitor_gym=False,
+        save_code=False,
+    )
 
 
 # ---------------------------------------------------------------------------------------- training
@@ -581,7 +622,7 @@ def _train(args: Args, envs: Envs, run_dir: Path, resume_state, batch_size: int,
             for old in sorted(checkpoints.glob("update_*.pt"))[: -args.keep_checkpoints]:
                 old.unlink()
 
-    logs = Logs(run_dir, update, global_step)
+    logs = Logs(run_dir, update, global_step, args)
     b_obs = torch.zeros(args.num_steps, num_envs, envs.obs_dim, device=device)
     b_actions = torch.zeros(args.num_steps, num_envs, envs.act_dim, device=device)
     b_logprobs, b_rewards, b_terminated, b_ended, b_values, b_next_values = (

@@ -6,7 +6,7 @@ import json
 
 import pytest
 
-from asymdex_ms import experiments, ppo
+from asymdex_ms import cli, experiments, ppo
 
 TASK = "BottleCap-v1"
 
@@ -80,3 +80,23 @@ def test_a_tiny_table2_trains_each_method_s_stages_and_evaluates_the_pipeline(tm
     steps = [int(r["global_step"]) for r in results[f"{TASK}__asymdex__1"]["curves"]]
     assert steps == sorted(steps) and steps[-1] == 640  # the stages' curves one after the other
     assert (out / "table2.md").read_text().splitlines()[0] == "| task | Monolithic | AsymDex |"
+
+
+def test_progress_shows_each_running_trial_and_a_two_stage_trial_s_stage(capsys):
+    trials = [experiments.Trial(TASK, m, 1) for m in ("monolithic", "asymdex")] + [experiments.Trial(TASK, "sym", 2)]
+    reports = {trials[1].name: dict(global_step=96, success_once=0.25, stage="grasp_facilitating")}
+    experiments._show(trials, {trials[0].name: {}}, {}, reports)
+    lines = capsys.readouterr().out.splitlines()
+    assert lines == [
+        "[grid] done 1 | failed 0 | running 1 | pending 1",
+        f"  {trials[1].name}: stage grasp_facilitating, 96 steps, success 0.25",
+    ]
+
+
+def test_track_without_wandb_is_a_user_error_before_anything_is_written(tmp_path, monkeypatch):
+    find_spec = experiments.importlib.util.find_spec
+    monkeypatch.setattr(experiments.importlib.util, "find_spec", lambda n: None if n == "wandb" else find_spec(n))
+    args = experiments.Args(grid="table1", tasks=[TASK], out=str(tmp_path / "grid"), track=True)
+    with pytest.raises(cli.UserError, match="pip install wandb"):
+        experiments.main(args)
+    assert not (tmp_path / "grid").exists()

@@ -406,3 +406,45 @@ def test_resume_on_a_real_task_restores_the_envs_exactly(tmp_path):
     finally:
         a.close()
         b.close()
+
+
+class _FakeWandb:
+    """Stands in for the wandb module: records what the trainer asks of it."""
+
+    def __init__(self):
+        self.inits, self.finished = [], 0
+
+    def init(self, **kwargs):
+        self.inits.append(kwargs)
+        return self
+
+    def finish(self):
+        self.finished += 1
+
+
+def test_track_logs_each_run_to_one_wandb_run_that_a_resume_continues(tmp_path, monkeypatch):
+    import importlib.machinery
+    import types
+
+    fake = _FakeWandb()
+    module = types.ModuleType("wandb")
+    module.__spec__ = importlib.machinery.ModuleSpec("wandb", None)
+    module.init = fake.init
+    monkeypatch.setitem(sys.modules, "wandb", module)
+    args = _toy_args(tmp_path, exp_name="tracked", total_timesteps=128, track=True, wandb_group="grid")
+    run_dir = ppo.train(args)
+    ppo.train(ppo.Args(resume=str(run_dir), total_timesteps=256))
+    first, resumed = fake.inits
+    assert first["id"] == resumed["id"] == (run_dir / "wandb_id.txt").read_text().strip()
+    assert first["resume"] == "allow" and first["sync_tensorboard"] and first["dir"] == str(run_dir)
+    assert first["group"] == "grid" and first["name"] == "grid/tracked" and first["project"] == "asymdex_ms"
+    assert first["config"]["env_id"] == TOY and fake.finished == 2
+    assert list(run_dir.glob("events.out.tfevents.*"))  # TensorBoard is still written
+
+
+def test_track_without_wandb_is_a_user_error(tmp_path, monkeypatch):
+    find_spec = ppo.importlib.util.find_spec
+    monkeypatch.setattr(ppo.importlib.util, "find_spec", lambda name: None if name == "wandb" else find_spec(name))
+    with pytest.raises(cli.UserError, match="pip install wandb"):
+        ppo.train(_toy_args(tmp_path, track=True))
+    assert not list(tmp_path.iterdir())  # nothing written

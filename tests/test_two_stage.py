@@ -64,10 +64,14 @@ def test_each_method_trains_its_budget_and_evaluates_from_the_table(tmp_path):
     pipeline evaluation runs grasp -> switch -> interaction (or the monolithic policy) from the table."""
     config = str(CONFIGS[1])
     small = dict(total_timesteps=256, num_envs=1, num_steps=16, runs_dir=str(tmp_path))
-    trained = {}
+    trained, reported = {}, []
     for method in ("asymdex", "2-stage-sym", "monolithic"):
-        run = two_stage.train(two_stage.Train(config=config, method=method, **small))
+        run = two_stage.train(two_stage.Train(config=config, method=method, **small), on_update=reported.append)
         record = json.loads((run / "stages.json").read_text())
+        # every update of every stage reaches the caller (the grid's progress display), named by its stage
+        updates = [s["name"] for s in record["stages"] for _ in range(s["trained_steps"] // 16)]
+        assert [r["stage"] for r in reported] == updates
+        reported.clear()
         assert all(s["trained_steps"] == s["planned_steps"] for s in record["stages"])
         trained[method] = sum(s["trained_steps"] for s in record["stages"])
         result = two_stage.evaluate(two_stage.Evaluate(run=str(run), episodes=1))

@@ -27,7 +27,7 @@ evaluated on its own env (success at any step of ``GRASP_STEPS`` + the task's le
 import json
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Optional
+from typing import Literal, Optional
 
 import gymnasium as gym
 import numpy as np
@@ -117,6 +117,16 @@ class Train:
     """the seed of every stage"""
     runs_dir: str = "runs/two_stage"
     """the run is <runs-dir>/<env-id>__<method>__<seed>"""
+    sim_backend: Literal["auto", "cpu", "gpu"] = "auto"
+    """ManiSkill's sim for every stage, as in asymdex_ms.ppo"""
+    track: bool = False
+    """log every stage to Weights & Biases too (asymdex_ms.ppo's --track), grouped by the run"""
+    wandb_project: str = "asymdex_ms"
+    """with --track: the W&B project"""
+    wandb_entity: Optional[str] = None
+    """with --track: the W&B entity"""
+    wandb_group: Optional[str] = None
+    """with --track: the stages' W&B group is <wandb-group>/<run name> (default: the run's name)"""
 
 
 @dataclass
@@ -131,10 +141,13 @@ class Evaluate:
     """the evaluation seed"""
 
 
-def train(cfg: Train) -> Path:
+def train(cfg: Train, on_update=None) -> Path:
+    """Train the method's stages in order; ``on_update`` gets each update's progress row with its ``stage``."""
     config = load_config(cfg.config)
     budget = cfg.total_timesteps or config["total_timesteps"]
-    num_envs = ppo.resolved(ppo.Args(env_id=config["env_id"], num_envs=cfg.num_envs)).num_envs
+    checked = ppo.Args(env_id=config["env_id"], num_envs=cfg.num_envs, sim_backend=cfg.sim_backend, track=cfg.track)
+    num_envs = ppo.resolved(checked)
+    num_envs = num_envs.num_envs
     stages = plan(config, cfg.method, budget, num_envs * cfg.num_steps)
     run_dir = Path(cfg.runs_dir) / f"{config['env_id']}__{cfg.method}__{cfg.seed}"
     run_dir.mkdir(parents=True, exist_ok=True)
@@ -152,12 +165,19 @@ def train(cfg: Train) -> Path:
             seed=cfg.seed,
             exp_name=stage.name,
             runs_dir=str(run_dir),
+            sim_backend=cfg.sim_backend,
+            track=cfg.track,
+            wandb_project=cfg.wandb_project,
+            wandb_entity=cfg.wandb_entity,
+            wandb_group=run_dir.name if cfg.wandb_group is None else f"{cfg.wandb_group}/{run_dir.name}",
             **stage.ppo,
         )
         latest = stage_dir / "checkpoints" / "latest.pt"
         done = latest.exists() and ppo.load_checkpoint(latest)["global_step"] >= stage.timesteps
         if not done:  # an interrupted stage raises cli.Interrupted here, and the same command resumes it
-            ppo.train(ppo.Args(resume=str(stage_dir), total_timesteps=stage.timesteps) if latest.exists() else args)
+            report = None if on_update is None else (lambda row, name=stage.name: on_update({**row, "stage": name}))
+            resume = ppo.Args(resume=str(stage_dir), total_timesteps=stage.timesteps)
+            ppo.train(resume if latest.exists() else args, on_update=report)
         trained = ppo.load_checkpoint(latest)["global_step"]
         record["stages"].append(
             dict(
