@@ -1,9 +1,11 @@
 """Both start grasps hold by contact and friction alone while the hand bases move.
 
-Each holding base follows a random smooth trajectory for 3 s (sums of sinusoids: up to ~0.08 m and
-~0.4 rad excursions (0.15 rad for the arms), ~0.5 m/s) with zero finger actions; the held object's pose in its hand's
-base frame may drift by at most 1 cm and 5 degrees. A hand that holds nothing keeps still (a floating
-one is first lifted out of the way). Arm tasks run with their default domain randomization.
+Each holding base in turn follows a random smooth trajectory for 3 s (sums of sinusoids: up to ~0.08 m and
+~0.4 rad excursions (0.15 rad for the arms), ~0.5 m/s) with zero finger actions, from a fresh start, while the other
+hand keeps still; the held object's pose in its hand's base frame may drift by at most 1 cm and 5 degrees. In turn,
+not together: Pour-v1's cups start 0.24 m apart, and both hands moving at once brought them into contact (the
+drift was then the collision's: 2.2 cm, 26 deg). A hand that holds nothing keeps still (a floating one is first
+lifted out of the way). Arm tasks run with their default domain randomization.
 """
 
 import math
@@ -32,6 +34,13 @@ def _in_hand(u, role):
 
 
 def held_drift(env, seed):
+    """role -> [worst distance (m), worst angle (deg)] of its held object in its hand, each hand moving in turn."""
+    held = [role for role in ROLES if role in env.unwrapped.grasps]  # roles that start holding their object
+    return {role: _drift_while_moving(env, seed, role) for role in held}
+
+
+def _drift_while_moving(env, seed, moving):
+    """[worst distance, worst angle] of the object held by ``moving`` while that hand's base moves."""
     env.reset(seed=seed)
     u = env.unwrapped
     sizes = u._action_sizes
@@ -48,21 +57,18 @@ def held_drift(env, seed):
             root, p, q = agent.root_qpos_for_start((p + torch.tensor([0.0, 0.0, 0.5]), q))
             u._base_joint_target[role], u._base_target[role] = root, (p, q)
     u.start_in_grasps(u.grasps)
-    start = {role: _in_hand(u, role) for role in held}
-    worst = {role: [0.0, 0.0] for role in held}
-    dt = 1.0 / u.control_freq
+    start, worst = _in_hand(u, moving), [0.0, 0.0]
+    k, dt = ROLES.index(moving), 1.0 / u.control_freq
     for i in range(int(SECONDS * u.control_freq)):
         parts = {name: torch.zeros(1, size) for name, size in sizes.items()}
-        for k, role in enumerate(held):  # only the holding hands move
-            w = 2 * math.pi * freqs[ROLES.index(role)]
-            velocity = (w * torch.cos(w * i * dt + phases[ROLES.index(role)])).sum(0) / 2  # of a unit-amplitude motion
-            parts[f"{role}_base"][0, :3] = velocity[:3] * POSITION_AMPLITUDE * dt / u.base_position_scale
-            parts[f"{role}_base"][0, 3:] = velocity[3:] * rotation_amplitude * dt / u.base_rotation_scale
+        w = 2 * math.pi * freqs[k]
+        velocity = (w * torch.cos(w * i * dt + phases[k])).sum(0) / 2  # of a unit-amplitude motion
+        parts[f"{moving}_base"][0, :3] = velocity[:3] * POSITION_AMPLITUDE * dt / u.base_position_scale
+        parts[f"{moving}_base"][0, 3:] = velocity[3:] * rotation_amplitude * dt / u.base_rotation_scale
         env.step(torch.cat(list(parts.values()), dim=-1))
-        for role in held:
-            p, q = _in_hand(u, role)
-            worst[role][0] = max(worst[role][0], (p - start[role][0]).norm().item())
-            worst[role][1] = max(worst[role][1], math.degrees(se3.rotation_error(q, start[role][1]).norm().item()))
+        p, q = _in_hand(u, moving)
+        worst[0] = max(worst[0], (p - start[0]).norm().item())
+        worst[1] = max(worst[1], math.degrees(se3.rotation_error(q, start[1]).norm().item()))
     return worst
 
 

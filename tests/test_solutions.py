@@ -80,6 +80,38 @@ def test_the_small_cup_is_nested_and_the_big_one_stays_in_its_grasp():
     assert (held - torch.tensor(u.grasps["facilitating"].object_in_base[:3])).norm() < 0.01
 
 
+def test_the_beans_are_poured_and_a_dip_does_not_count(monkeypatch):
+    """Pour-v1's success is a pour: the small cup ends tipped past horizontal with the beans in the big cup, which
+    stays upright. The same solution without its tip lowers the upright small cup into the big one's mouth: that
+    meets the paper's rim test (rims within 3.5 cm, the big cup upright) with no bean poured, and is no success."""
+    from asymdex_ms.solutions import pour
+
+    env, info = _solved("Pour-v1", seed=0)
+    tilt = torch.arccos(se3.quaternion_apply(env.unwrapped.cup_d.pose.q, torch.tensor([[0.0, 0.0, 1.0]]))[0, 2])
+    env.close()
+    assert info["success"][0] and info["beans_transferred"][0] >= 14 and info["cup_f_upright"][0] > 0.9
+    assert tilt > torch.pi / 2
+
+    monkeypatch.setattr(pour, "TIP_ANGLE", 0.0)
+    env = make("Pour-v1")
+    solution = SOLUTIONS["Pour-v1"](env)
+    env.reset(seed=DIP_SEED)
+    solution.reset(env)
+    rims_met, poured = False, 0
+    while True:
+        _, _, terminated, truncated, info = env.step(solution.act(env))
+        rims_met |= bool((info["rim_distance"] < 0.035) & (info["cup_f_upright"] > 0.9))
+        poured = max(poured, int(info["beans_transferred"][0]))
+        assert not info["success"][0]
+        if (terminated | truncated).any():
+            break
+    env.close()
+    assert rims_met and poured == 0
+
+
+DIP_SEED = 4  # a seed where the dip meets the paper's rim test (as the first episode of a fresh env)
+
+
 def test_the_index_fingertip_presses_the_rocker_and_the_switch_stays_in_its_grasp():
     """Switch-v1's success is a press of the rocker's raised end by the index finger alone (no other dominant link
     on the button), under which the facilitating grasp keeps the switch within 1 cm of where it put it."""

@@ -82,7 +82,11 @@ class KinovaGen3Hand(HandAgent):
             root_target, p, se3.quaternion_to_matrix(q), iters=self.ik_iterations, tolerance=IK_TOLERANCE
         )
         unreachable = (position_error > REACH_TOLERANCE[0]) | (rotation_error > REACH_TOLERANCE[1])
-        arm_q = root_target + (goal - root_target).clamp(-self.max_step, self.max_step)
+        # The step to the IK's solution, shortened as a whole to what every joint's velocity limit allows: clamping
+        # each joint apart turns the step, and near the wrist singularity (joint 6 at 0) the turned steps carried
+        # the hand away from its target, 0.7 m in 40 steps in Pour-v1, at every joint's limit.
+        step = goal - root_target
+        arm_q = root_target + step * (self.max_step / step.abs().clamp_min(1e-9)).amin(-1, keepdim=True).clamp(max=1.0)
         if unreachable.any():
             reached_q = se3.axis_angle_to_quaternion(se3.rotation_vector(reached_R))
             reached_p, reached_q = se3.pose_mul(*self._root_frame(), reached_p, reached_q)

@@ -73,6 +73,8 @@ class BimanualEnv(BaseEnv):
     SUPPORTED_REWARD_MODES = ["normalized_dense", "dense", "sparse", "none"]
     SUPPORTED_ROBOTS = [("shadow_hand_right", "shadow_hand_left")]
 
+    # Eq. 1's alpha when the ``alpha`` kwarg is not given: the dominant hand's share of a relative command
+    default_alpha = 0.5
     # Per-step scaling of a [-1, 1] action into target changes.
     finger_action_scale = 0.1  # rad
     base_position_scale = 0.01  # m
@@ -109,7 +111,7 @@ class BimanualEnv(BaseEnv):
         self,
         *args,
         space: str = "asymdex",
-        alpha: float = 0.5,
+        alpha: float = None,
         observation_noise: bool = None,
         action_noise: bool = None,
         randomize_friction: bool = None,
@@ -143,6 +145,7 @@ class BimanualEnv(BaseEnv):
                 "joint targets; the env's action is always the flat Box of its `space`)"
             )
         self.space = spaces.get_space(space)
+        alpha = self.default_alpha if alpha is None else alpha
         if not 0.0 <= float(alpha) <= 1.0:
             raise ValueError(
                 f"alpha must be in [0, 1] (1: only the dominant hand moves, 0: only the facilitating hand), got {alpha}"

@@ -8,6 +8,7 @@ action, in the ``asymdex`` space at the default alpha and randomization. Each is
 
 from asymdex_ms.solutions.block_in_cup import BlockInCupSolution
 from asymdex_ms.solutions.bottle_cap import BottleCapSolution
+from asymdex_ms.solutions.pour import PourSolution
 from asymdex_ms.solutions.stack import StackSolution
 from asymdex_ms.solutions.switch import SwitchSolution
 from asymdex_ms.solutions.twist_lid import TwistLidSolution
@@ -16,6 +17,7 @@ SOLUTIONS = {
     "BlockInCup-v1": BlockInCupSolution,
     "BlockInCupArm-v1": BlockInCupSolution,  # the same plan: it reads only the objects and the hands' bases
     "BottleCap-v1": BottleCapSolution,
+    "Pour-v1": PourSolution,
     "Stack-v1": StackSolution,
     "Switch-v1": SwitchSolution,
     "TwistLid-v1": TwistLidSolution,

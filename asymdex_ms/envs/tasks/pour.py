@@ -15,7 +15,7 @@ from asymdex_ms.envs.grasps import GraspSeed
 from asymdex_ms.envs.tasks.common import ARM_CUP, HALF_PI
 
 
-@register_env("Pour-v1", max_episode_steps=200)
+@register_env("Pour-v1", max_episode_steps=300)
 class PourEnv(ArmBimanualEnv):
     """
     **Task Description:**
@@ -32,12 +32,30 @@ class PourEnv(ArmBimanualEnv):
       in the dominant cup
     - observation noise of the paper's table (``observation_noise=False`` turns it off)
 
-    **Success Conditions:** (the paper's)
+    **Success Conditions:** the paper's, and the beans poured
     - the rims' centres are within 0.035 m and the facilitating cup is upright (its axis within ~25 deg
-      of the vertical). ``info["beans_transferred"]`` counts the beans inside the facilitating cup (and out of the
-      dominant one: dipped into the big cup, the small cup's beans counted as poured until that was checked).
+      of the vertical), as in the paper;
+    - and at least half of the beans (14 of 27) are in the facilitating cup, out of the dominant one
+      (``info["beans_transferred"]``). Without it, lowering the upright small cup (7 cm across) into the big one's
+      10 cm mouth (the reference solution without its tip) met the paper's test with no bean poured on 4 of
+      seeds 0-5, first at steps 106-143.
 
-    **Failure:** either cup falls to the ground (episodes also end at the time limit: 200 control steps).
+    **Failure:** either cup falls to the ground (episodes also end at the time limit: 300 control steps).
+
+    Calibrated with the reference solution (``asymdex_ms/solutions/pour.py``: carry the small cup upright above the
+    big one, tip it about the axis across its handle at 0.02 rad per step, lower it once poured), which succeeds
+    on 19 of seeds 0-19 in 250 steps on average, and on 31 of seeds 20-59
+    (``python -m asymdex_ms.solve --env-id Pour-v1 --episodes 20``):
+    - ``default_alpha = 1``: the facilitating hand holds its cup still while the dominant hand pours (Eq. 1's
+      alpha is the paper's free hyperparameter). The big cup stands on an open palm, held by contact alone, and
+      Eq. 1 turns it by (1 - alpha) of every relative tip, the other way, about the dominant base. Seeds 0-3: at
+      alpha 0.5 no episode succeeded (the big cup tilted to 0.08-0.58 of upright, or over); at 0.85 the beans
+      were poured (24-27) but the big cup tipped off its palm in 2 of 4; at 1, 4 of 4.
+    - 300 control steps (the paper gives none): the carry takes ~100 steps and the tip 110 (2.2 rad at 0.02 rad
+      per step, the arm tasks' turn per unit action).
+    - the arms face each other, 1.45 m apart (as in BlockInCupArm-v1): side by side, the dominant arm's wrist
+      jammed against the facilitating arm where the cups met. Closer, the arms and cups collide: the solution
+      succeeded on 5 of seeds 0-19 at 1.35 m and on none at 1.25 m.
 
     Objects: dominant cup outer diameter 0.07 m, inner 0.062 m, 0.08 m tall, with a 0.11 m handle
     (0.024 m wide, 0.02 m thick) flush with its rim; facilitating cup as in BlockInCupArm-v1 (inner diameter 0.10 m);
@@ -52,9 +70,11 @@ class PourEnv(ArmBimanualEnv):
     bean_radius, bean_density, bean_layers = 0.006, 1000.0, 3
     rim_distance = 0.035
     upright_cos = 0.9
-    # The paper's default angles turn both arms inwards (joint 1 at +-0.2): bases 0.5 m apart keep the hands
-    # 0.28 m apart at the start.
-    robot_poses = (sapien.Pose(p=[0.0, 0.25, 0.6]), sapien.Pose(p=[0.0, -0.25, 0.6]))
+    default_alpha = 1.0  # see the docstring
+    poured_share = 0.5  # of the beans, in the facilitating cup for success
+    # the facilitating arm at the origin facing +x, the dominant one 1.45 m ahead of it facing -x
+    robot_poses = (sapien.Pose(p=[1.45, -0.18, 0.6], q=[0.0, 0.0, 0.0, 1.0]), sapien.Pose(p=[0.0, -0.15, 0.6]))
+    camera_look_at = ([0.7, -0.95, 1.3], [0.7, -0.12, 0.95])  # from the side: the arms face each other in x
     cup_orient_weight = 0.5  # beta_3 / beta_2: R_progress here is -|rim_d - rim_f| + 0.5 R_cup_orient
     progress_bound = cup_orient_weight
     hand_starts = dict(
@@ -166,12 +186,15 @@ class PourEnv(ArmBimanualEnv):
         upright = se3.quaternion_apply(
             self.cup_f.pose.q, torch.tensor([0.0, 0.0, 1.0], device=self.device).expand(self.num_envs, -1)
         )[:, 2]
+        poured = self.beans_in_facilitating_cup()
         return dict(
-            success=(distance < self.rim_distance) & (upright > self.upright_cos),
+            success=(distance < self.rim_distance)
+            & (upright > self.upright_cos)
+            & (poured >= self.poured_share * len(self.beans)),
             fail=self.held_object_fell(),
             rim_distance=distance,
             cup_f_upright=upright,
-            beans_transferred=self.beans_in_facilitating_cup(),
+            beans_transferred=poured,
         )
 
     def hand_distance_reward(self, info):
