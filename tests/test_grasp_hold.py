@@ -103,7 +103,11 @@ def test_grasps_hold_at_rest_in_every_space(env_factory, env_id):
 
 def test_a_missing_grasp_file_is_an_error_that_names_the_command_and_the_command_makes_it(tmp_path, monkeypatch):
     """Without its stored grasps a task's objects would start in open hands and fall: making the env fails and
-    says how to make them; that command (``grasps.synthesize``) then writes the file, and the env builds."""
+    says how to make them; that command, run as ``python -m`` runs it (the module a second time, as ``__main__``),
+    then writes the file, and the env builds."""
+    import runpy
+    import sys
+
     import gymnasium as gym
 
     from asymdex_ms.envs import grasps
@@ -113,6 +117,8 @@ def test_a_missing_grasp_file_is_an_error_that_names_the_command_and_the_command
         FileNotFoundError, match="make them with `python -m asymdex_ms.envs.grasps --env-id BottleCap-v1`"
     ):
         gym.make("BottleCap-v1", num_envs=1)
-    written = grasps.synthesize("BottleCap-v1")
-    assert written == tmp_path / "bottle_cap.json"
+    monkeypatch.setattr(sys, "argv", ["python -m asymdex_ms.envs.grasps", "--env-id", "BottleCap-v1"])
+    with pytest.warns(RuntimeWarning, match="found in sys.modules"):  # runpy's note on the second copy
+        runpy.run_module("asymdex_ms.envs.grasps", run_name="__main__")
+    assert (tmp_path / "bottle_cap.json").is_file()
     gym.make("BottleCap-v1", num_envs=1).close()

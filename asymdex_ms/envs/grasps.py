@@ -138,10 +138,11 @@ def synthesize(
 
 if __name__ == "__main__":
     from asymdex_ms import cli
+    from asymdex_ms.envs import grasps  # the module the envs read ``_making`` from: under -m this file is another copy
 
     cli.run(
         lambda path: print("wrote", path),
-        synthesize,
+        grasps.synthesize,
         prog="python -m asymdex_ms.envs.grasps",
         description=synthesize.__doc__,
     )

@@ -48,14 +48,16 @@ class PourEnv(ArmBimanualEnv):
     (``python -m asymdex_ms.solve --env-id Pour-v1 --episodes 20``):
     - ``default_alpha = 1``: the facilitating hand holds its cup still while the dominant hand pours (Eq. 1's
       alpha is the paper's free hyperparameter). The big cup stands on an open palm, held by contact alone, and
-      Eq. 1 turns it by (1 - alpha) of every relative tip, the other way, about the dominant base. Seeds 0-3: at
-      alpha 0.5 no episode succeeded (the big cup tilted to 0.08-0.58 of upright, or over); at 0.85 the beans
-      were poured (24-27) but the big cup tipped off its palm in 2 of 4; at 1, 4 of 4.
+      Eq. 1 turns it by (1 - alpha) of every relative tip, the other way, about the dominant base. The solution
+      on seeds 0-9: 0/10 at alpha 0.5, 3/10 at 0.85, 10/10 at 1. (An earlier form of it, without the swing
+      compensation, on seeds 0-3: at 0.5 the big cup tilted to 0.08-0.58 of upright, or over; at 0.85 the beans
+      were poured, 24-27, but the big cup tipped off its palm in 2 of 4.)
     - 300 control steps (the paper gives none): the carry takes ~100 steps and the tip 110 (2.2 rad at 0.02 rad
       per step, the arm tasks' turn per unit action).
     - the arms face each other, 1.45 m apart (as in BlockInCupArm-v1): side by side, the dominant arm's wrist
-      jammed against the facilitating arm where the cups met. Closer, the arms and cups collide: the solution
-      succeeded on 5 of seeds 0-19 at 1.35 m and on none at 1.25 m.
+      jammed against the facilitating arm where the cups met. Closer, the arms and cups collide (an earlier form
+      of the solution succeeded on 5 of seeds 0-19 at 1.35 m, none at 1.25 m); farther, the small cup is out of
+      reach (6 of 20 at 1.52 m).
 
     Objects: dominant cup outer diameter 0.07 m, inner 0.062 m, 0.08 m tall, with a 0.11 m handle
     (0.024 m wide, 0.02 m thick) flush with its rim; facilitating cup as in BlockInCupArm-v1 (inner diameter 0.10 m);
