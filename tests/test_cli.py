@@ -116,6 +116,6 @@ def test_help_names_the_command_and_describes_every_flag(capsys, monkeypatch, na
     if module == "grasp.search":
         assert "{dominant,facilitating}" in out
     if module == "solve":
-        assert "Tasks with a solution: BlockInCup-v1, BlockInCupArm-v1, BottleCap-v1, Stack-v1" in out
+        assert "Tasks with a solution: BlockInCup-v1, BlockInCupArm-v1, BottleCap-v1, Pour-v1, Stack-v1" in out
     if sub == "train":
         assert "asymdex, 2-stage-sym or monolithic" in out
