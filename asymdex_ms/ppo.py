@@ -442,9 +442,9 @@ class Logs:
     eval_fields = ["global_step", "update", "success_rate", "success_rate_se", "return", "episodes"]
 
     def __init__(self, run_dir: Path, update: int, global_step: int, args: Args):
-        if update == 0:
-            for stale in run_dir.glob("events.out.tfevents.*"):  # a run dir with no checkpoint holds no run
-                stale.unlink()
+        if update == 0:  # a run dir with no checkpoint holds no run: nothing of a failed start is continued
+            for stale in [*run_dir.glob("events.out.tfevents.*"), run_dir / "wandb_id.txt"]:
+                stale.unlink(missing_ok=True)
         self.csv_file, self.csv = _restart_csv(run_dir / "progress.csv", self.fields, update)
         self.eval_file, self.eval_csv = _restart_csv(run_dir / "eval.csv", self.eval_fields, update)
         self.wandb = _start_wandb(args, run_dir) if args.track else None  # before the writer, which it mirrors

@@ -440,6 +440,11 @@ def test_track_logs_each_run_to_one_wandb_run_that_a_resume_continues(tmp_path, 
     assert first["group"] == "grid" and first["name"] == "grid/tracked" and first["project"] == "asymdex_ms"
     assert first["config"]["env_id"] == TOY and fake.finished == 2
     assert list(run_dir.glob("events.out.tfevents.*"))  # TensorBoard is still written
+    stale = tmp_path / "failed"  # a start that failed before its first checkpoint left its W&B id behind
+    stale.mkdir()
+    (stale / "wandb_id.txt").write_text("stale")
+    ppo.train(_toy_args(tmp_path, exp_name="failed", total_timesteps=128, track=True))
+    assert fake.inits[-1]["id"] != "stale"  # a fresh run is a fresh W&B run
 
 
 def test_track_without_wandb_is_a_user_error(tmp_path, monkeypatch):

@@ -219,7 +219,10 @@ class Acquisition:
 
     def grasp_observation(self, role: str) -> torch.Tensor:
         """What the grasp policy of a role observes: ``grasp_state`` with this step's observation noise if it is on
-        (its joints and the object's position, as the same kinds are in the spaces)."""
+        (its joints and the object's position, as the same kinds are in the spaces); after ``hand_over``, which
+        observes the task's components instead, without noise."""
+        if self.env.phase != "grasp":
+            return self.grasp_state(role)
         return self.env.observed(f"{role}_grasp")
 
     def evaluate(self) -> dict:
