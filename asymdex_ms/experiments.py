@@ -14,8 +14,10 @@ declares ``--num-envs`` CPUs, and a GPU fraction on the GPU sim); with it the tr
 
 Rerunning the same command resumes: a trial with a result is skipped, one with a checkpoint continues from it. So
 a grid survives Ctrl-C, a lost node or a preempted job, provided ``--out`` is a path every node sees (a shared
-file system): that is all a trial needs besides Ray. Results (evaluations and curves) come back through Ray, so
-the tables are written by the driver even where the nodes share nothing; only resuming needs the shared path.
+file system): that is all a trial needs besides Ray. Within a run, Ray reruns a trial whose process or node died
+(``--max-retries`` times), and the rerun continues from the trial's checkpoint in the same way. Results
+(evaluations and curves) come back through Ray, so the tables are written by the driver even where the nodes
+share nothing; only resuming needs the shared path.
 
 When trials finish, each is evaluated (the deterministic policy, ``--eval-episodes`` episodes, seeds
 seed+10000... for every space alike), and the grid writes ``<grid>.md`` and ``<grid>.csv`` (rows tasks, columns
@@ -92,6 +94,9 @@ class Args:
     """also evaluate during training every this many updates (the trainer's --eval-freq; 0: never)"""
     ray_address: Optional[str] = None
     """an existing Ray cluster (e.g. auto); default: a local Ray started for the grid"""
+    max_retries: int = 3
+    """Ray reruns a trial whose process or node died (lost, preempted, out of memory) up to this many times, from
+    its last checkpoint where --out is shared; a trial that raises an error is not rerun"""
     max_parallel: Optional[int] = None
     """local Ray: CPUs it may use (default: every core)"""
     out: str = "experiments"
@@ -272,8 +277,9 @@ def check(args: Args) -> list:
     for name in ("seeds", "total_timesteps", "num_envs", "eval_episodes"):
         if getattr(args, name) < 1:
             raise UserError(f"--{name.replace('_', '-')} must be at least 1, got {getattr(args, name)}")
-    if args.eval_freq < 0:
-        raise UserError(f"--eval-freq must be 0 or more, got {args.eval_freq}")
+    for name in ("eval_freq", "max_retries"):
+        if getattr(args, name) < 0:
+            raise UserError(f"--{name.replace('_', '-')} must be 0 or more, got {getattr(args, name)}")
     if args.track and importlib.util.find_spec("wandb") is None:
         raise UserError("--track logs to Weights & Biases, which is not installed: pip install wandb")
     cli.check_can_make_dir(Path(args.out))
@@ -285,6 +291,7 @@ def run_grid(args: Args, trials: list) -> dict:
     """Run the trials on Ray, showing progress; trial name -> result (failed trials are left out)."""
     try:
         import ray
+        from ray.util.scheduling_strategies import NodeAffinitySchedulingStrategy
     except ImportError:
         raise UserError("the grid runs on Ray, which is not installed: pip install 'asymdex_ms[experiments]'") from None
 
@@ -294,8 +301,10 @@ def run_grid(args: Args, trials: list) -> dict:
         os.environ.setdefault("RAY_worker_niceness", "0")
         ray.init(num_cpus=args.max_parallel or os.cpu_count(), include_dashboard=False, log_to_driver=False)
     gpus = args.gpus_per_trial if args.sim_backend == "gpu" else 0
-    remote = ray.remote(num_cpus=args.num_envs, num_gpus=gpus, max_retries=0)(run_trial)
-    board = ray.remote(num_cpus=0)(ProgressBoard).remote()
+    remote = ray.remote(num_cpus=args.num_envs, num_gpus=gpus, max_retries=args.max_retries)(run_trial)
+    # the board lives on the driver's node: a lost worker node must not take the progress display with it
+    here = NodeAffinitySchedulingStrategy(ray.get_runtime_context().get_node_id(), soft=False)
+    board = ray.remote(num_cpus=0, scheduling_strategy=here)(ProgressBoard).remote()
     out = str(Path(args.out).resolve())
     futures = {remote.remote(t, _settings(args), out, board): t for t in trials}
     results, failed = {}, {}
@@ -308,7 +317,7 @@ def run_grid(args: Args, trials: list) -> dict:
                     results[trial.name] = ray.get(ref)
                 except ray.exceptions.RayError as error:
                     failed[trial.name] = str(error).strip().splitlines()[-1]
-            _show(trials, results, failed, ray.get(board.snapshot.remote()))
+            _show(trials, results, failed, _snapshot(ray, board))
     except KeyboardInterrupt:
         for ref in futures:
             ray.cancel(ref)
@@ -319,6 +328,14 @@ def run_grid(args: Args, trials: list) -> dict:
     for name, why in failed.items():
         print(f"trial {name} failed: {why}")
     return results
+
+
+def _snapshot(ray, board) -> dict:
+    """The running trials' last reports, or none while the board cannot be reached (the trials go on without it)."""
+    try:
+        return ray.get(board.snapshot.remote(), timeout=10.0)
+    except ray.exceptions.RayError:
+        return {}
 
 
 def _show(trials, results, failed, reports):

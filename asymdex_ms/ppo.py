@@ -472,12 +472,14 @@ class Logs:
         self.writer.add_scalar("eval/success_rate", result["success_rate"], global_step)
         self.writer.add_scalar("eval/return", result["mean_return"], global_step)
 
-    def close(self):
+    def close(self, completed: bool):
+        """Close the logs; a W&B run that did not finish (an error, Ctrl-C, SIGTERM) is marked failed (exit code 1)
+        until a resume continues it."""
         self.writer.close()
         self.csv_file.close()
         self.eval_file.close()
         if self.wandb is not None:
-            self.wandb.finish()
+            self.wandb.finish(exit_code=0 if completed else 1)
 
 
 def _start_wandb(args: Args, run_dir: Path):
@@ -636,6 +638,7 @@ def _train(args: Args, envs: Envs, run_dir: Path, resume_state, batch_size: int,
     )
     progress = tqdm(total=num_updates * batch_size, initial=update * batch_size, desc=args.exp_name, unit="step")
     between_updates = False  # where a stop signal was acted on: after an update, the envs' state is saved too
+    completed = False
     try:
         with cli.stop_requests() as stop:
             while update < num_updates:
@@ -763,6 +766,7 @@ def _train(args: Args, envs: Envs, run_dir: Path, resume_state, batch_size: int,
         if update % args.checkpoint_freq != 0:
             with cli.signals_ignored():
                 checkpoint(with_env_state=True)
+        completed = True
     except cli.Interrupted:
         with cli.signals_ignored():  # a second Ctrl-C must not break the save
             # Mid-rollout, the envs' state is not the last update's: a run resumed from it restarts its envs.
@@ -771,7 +775,7 @@ def _train(args: Args, envs: Envs, run_dir: Path, resume_state, batch_size: int,
         raise
     finally:
         progress.close()
-        logs.close()
+        logs.close(completed)
         torch.set_num_threads(caller_threads)
 
 

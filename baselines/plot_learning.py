@@ -1,4 +1,5 @@
-"""Plot training curves (return and success) of runs side by side, from their progress.csv.
+"""Plot training curves (return and success) of runs side by side, from their progress.csv, and the deterministic
+evaluations during training (``--eval-freq``) from their eval.csv where there is one.
 
 python baselines/plot_learning.py runs/learn_asymdex runs/learn_sym --out baselines/learning_BlockInCup-v1.png
 """
@@ -32,13 +33,24 @@ def curve(run: Path, key: str, smooth: int):
     return steps[k - 1 :], np.convolve(values, np.ones(k) / k, mode="valid")
 
 
+def evaluations(run: Path):
+    rows = list(csv.DictReader(open(run / "eval.csv")))
+    return [float(r["global_step"]) for r in rows], [float(r["success_rate"]) for r in rows]
+
+
 def main(args: Args):
-    fig, axes = plt.subplots(1, 2, figsize=(10, 3.5))
-    for run in map(Path, args.runs):
+    runs = list(map(Path, args.runs))
+    evaluated = any((run / "eval.csv").exists() for run in runs)
+    fig, axes = plt.subplots(1, 3 if evaluated else 2, figsize=(15 if evaluated else 10, 3.5))
+    for run in runs:
         for ax, key in zip(axes, ("return", "success_once")):
             ax.plot(*curve(run, key, args.smooth), label=run.name)
-            ax.set_xlabel("env steps")
-            ax.set_title(key)
+            ax.set_title(f"rollout {key} (mean of {args.smooth} updates)")
+        if (run / "eval.csv").exists():
+            axes[2].plot(*evaluations(run), marker="o", label=run.name)
+            axes[2].set_title("deterministic evaluation: success rate")
+    for ax in axes:
+        ax.set_xlabel("env steps")
     axes[0].legend()
     fig.tight_layout()
     args.out.parent.mkdir(parents=True, exist_ok=True)

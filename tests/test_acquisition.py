@@ -210,6 +210,23 @@ def test_hand_over_switches_to_the_interaction_space_until_reset(env_factory):
     assert u.single_observation_space.shape == grasp_obs.shape[1:]
 
 
+def test_a_partial_reset_after_hand_over_is_refused_and_changes_nothing(env_factory, monkeypatch):
+    """hand_over switches every env; a partial reset would switch the others back to the grasp phase mid-episode.
+    The CPU sim holds one env, so the env is told it has two (the check runs before anything is reset)."""
+    env = _grasp_env(env_factory, "BottleCap-v1", ("facilitating",), space="asymdex")
+    u = env.unwrapped
+    env.reset(seed=1)
+    u.hand_over()
+    state = u.get_state()
+    with monkeypatch.context() as m:
+        m.setattr(u, "num_envs", 2)
+        with pytest.raises(ValueError, match="partial reset after hand_over"):
+            u.reset(options=dict(env_idx=[0]))
+    assert u.phase == "interact" and torch.equal(u.get_state(), state)
+    u.reset(options=dict(env_idx=[0]))  # every env: back in the grasp phase
+    assert u.phase == "grasp"
+
+
 @pytest.mark.parametrize(
     "env_id,kwargs,message",
     [

@@ -3,6 +3,11 @@ table and curves; a killed trial continues from its checkpoint, and a rerun skip
 
 import csv
 import json
+import os
+import signal
+import threading
+import time
+from pathlib import Path
 
 import pytest
 
@@ -41,12 +46,48 @@ def test_a_tiny_grid_writes_its_table_and_curves_resumes_a_killed_trial_and_skip
     assert json.loads((out / "table1_command.json").read_text())["total_timesteps"] == 512
 
 
+def _lock_holder(lock: Path):
+    """The pid of the process with ``lock`` open (the trainer holding its run dir), or None."""
+    for fd_dir in Path("/proc").glob("[0-9]*/fd"):
+        try:
+            if any(os.readlink(fd) == str(lock) for fd in fd_dir.iterdir()):
+                return int(fd_dir.parent.name)
+        except OSError:  # a process that ended or is not ours to read
+            continue
+    return None
+
+
+def test_a_trial_whose_process_dies_is_rerun_by_ray(tmp_path):
+    """As when a node is lost or a trial is killed for memory: Ray reruns the trial (--max-retries) in the same grid
+    command. By hand, a worker node of a 3-node cluster removed mid-trial gave the same (README)."""
+    out = tmp_path / "grid"
+    run_dir = out / "trials" / f"{TASK}__sym__1"
+    killed = []
+
+    def kill_the_trainer_after_its_first_update():
+        deadline = time.monotonic() + 300
+        while not killed and time.monotonic() < deadline:
+            pid = _lock_holder(run_dir / ".lock") if (run_dir / "progress.csv").exists() and _rows(run_dir) else None
+            if pid is not None:
+                os.kill(pid, signal.SIGKILL)
+                killed.append(pid)
+            time.sleep(0.2)
+
+    threading.Thread(target=kill_the_trainer_after_its_first_update, daemon=True).start()
+    args = experiments.Args(grid="table1", tasks=[TASK], spaces=["sym"], seeds=1, total_timesteps=384,
+                            eval_episodes=1, out=str(out), max_parallel=1)  # fmt: skip
+    results = experiments.main(args)
+    assert killed and list(results) == [run_dir.name]
+    assert [int(r["update"]) for r in _rows(run_dir)] == [1, 2, 3]  # the rerun's updates, each once
+
+
 @pytest.mark.parametrize(
     "argv, message",
     [
         (["table1", "--tasks", "Pour-v1"], "--tasks ['Pour-v1'] not in the table1 grid; valid: "),
         (["arm", "--spaces", "sym", "both"], "--spaces ['both']: valid are ['sym', 'asym', 'rel', 'asymdex']"),
         (["table1", "--seeds", "0"], "--seeds must be at least 1, got 0"),
+        (["table1", "--max-retries", "-1"], "--max-retries must be 0 or more, got -1"),
         (["table1", "--config", "nowhere.json"], "--config nowhere.json: no such file"),
     ],
 )

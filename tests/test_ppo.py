@@ -412,14 +412,14 @@ class _FakeWandb:
     """Stands in for the wandb module: records what the trainer asks of it."""
 
     def __init__(self):
-        self.inits, self.finished = [], 0
+        self.inits, self.exit_codes = [], []
 
     def init(self, **kwargs):
         self.inits.append(kwargs)
         return self
 
-    def finish(self):
-        self.finished += 1
+    def finish(self, exit_code=None):
+        self.exit_codes.append(exit_code)
 
 
 def test_track_logs_each_run_to_one_wandb_run_that_a_resume_continues(tmp_path, monkeypatch):
@@ -438,13 +438,18 @@ def test_track_logs_each_run_to_one_wandb_run_that_a_resume_continues(tmp_path, 
     assert first["id"] == resumed["id"] == (run_dir / "wandb_id.txt").read_text().strip()
     assert first["resume"] == "allow" and first["sync_tensorboard"] and first["dir"] == str(run_dir)
     assert first["group"] == "grid" and first["name"] == "grid/tracked" and first["project"] == "asymdex_ms"
-    assert first["config"]["env_id"] == TOY and fake.finished == 2
+    assert first["config"]["env_id"] == TOY and fake.exit_codes == [0, 0]
     assert list(run_dir.glob("events.out.tfevents.*"))  # TensorBoard is still written
     stale = tmp_path / "failed"  # a start that failed before its first checkpoint left its W&B id behind
     stale.mkdir()
     (stale / "wandb_id.txt").write_text("stale")
     ppo.train(_toy_args(tmp_path, exp_name="failed", total_timesteps=128, track=True))
     assert fake.inits[-1]["id"] != "stale"  # a fresh run is a fresh W&B run
+    nan_after_200 = {"nan_reward_after": 200}
+    diverging = _toy_args(tmp_path, exp_name="nan", total_timesteps=1024, track=True, env_kwargs=nan_after_200)
+    with pytest.raises(cli.TrainingError):
+        ppo.train(diverging)
+    assert fake.exit_codes[-1] == 1  # a run that failed is marked failed in W&B
 
 
 def test_track_without_wandb_is_a_user_error(tmp_path, monkeypatch):

@@ -138,6 +138,18 @@ def test_boolean_kwargs_from_strings():
     assert kwargs["observation_noise"] is False and kwargs["max_episode_steps"] == 20
 
 
+@pytest.mark.parametrize("name", ["evaluate", "prev_action", "dominant_finger_target"])
+def test_an_episode_buffer_that_would_overwrite_something_is_refused(name):
+    from asymdex_ms.envs.episode import Buffer
+    from asymdex_ms.envs.tasks.switch import SwitchEnv
+
+    class Clashing(SwitchEnv):
+        episode_buffers = {name: Buffer()}
+
+    with pytest.raises(ValueError, match=f"episode_buffers \\['{name}'\\] clash"):
+        Clashing()
+
+
 def test_unsupported_robots_and_the_control_mode():
     with pytest.raises(ValueError, match="valid: \\[\\('shadow_hand_right', 'shadow_hand_left'\\)\\]"):
         make(robot_uids="panda")

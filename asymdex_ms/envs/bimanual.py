@@ -130,6 +130,7 @@ class BimanualEnv(BaseEnv):
         self.start = start
         self.acquisition = acquisition_for(self, start, phase, grasp_roles)  # None with the in-hand start
         self._start = self.acquisition or InHandStart(self)
+        self._check_buffer_names()
         self._interaction = InteractionPhase(self)
         self._start_phase = self.acquisition if phase == "grasp" else self._interaction
         self._phase, self._phase_switched_back = self._start_phase, False
@@ -417,6 +418,11 @@ class BimanualEnv(BaseEnv):
     def reset(self, seed=None, options=None):
         if options and "env_idx" in options:
             options = dict(options, env_idx=self._checked_env_idx(options["env_idx"]))
+            if self._phase is not self._start_phase and len(options["env_idx"].unique()) < self.num_envs:
+                raise ValueError(
+                    "a partial reset after hand_over would put every env back in the grasp phase, the others "
+                    "mid-episode: hand_over switches all envs at once, so reset all of them"
+                )
         if seed is not None:  # seeded resets replay the noise too
             self._noise_seed = int(np.atleast_1d(seed)[0])
             self._noise_generator = None
@@ -579,6 +585,20 @@ class BimanualEnv(BaseEnv):
     def _buffers(self) -> tuple:
         """The per-episode tensors, as (owner, name -> Buffer): the task's and its start's (the acquisition's)."""
         return ((self, self.episode_buffers), (self._start, self._start.episode_buffers))
+
+    def _check_buffer_names(self):
+        """A ValueError if an ``episode_buffers`` name would overwrite something: an attribute of its owner's class,
+        another buffer, or the env's own state (they share ``state["task"]``)."""
+        per_role = ("base_target", "base_joint_target", "finger_target", "unreachable", "blocked")
+        own_state = {"prev_action", "observation_noise"} | {f"{r}_{k}" for r in ROLES for k in per_role}
+        names = [name for _, buffers in self._buffers() for name in buffers]
+        clashes = {n for n in names if names.count(n) > 1 or n in own_state}
+        clashes |= {n for owner, buffers in self._buffers() for n in buffers if hasattr(type(owner), n)}
+        if clashes:
+            raise ValueError(
+                f"{type(self).__name__}: episode_buffers {sorted(clashes)} clash with another buffer, an attribute or "
+                f"the env's own state ({sorted(own_state)}): rename them"
+            )
 
     def get_state_dict(self):
         state = super().get_state_dict()
