@@ -34,19 +34,20 @@ def curve(run: Path, key: str, smooth: int):
 
 
 def evaluations(run: Path):
-    rows = list(csv.DictReader(open(run / "eval.csv")))
+    """(env steps, success rates) of the evaluations during training; empty for a run without ``--eval-freq``."""
+    rows = list(csv.DictReader(open(run / "eval.csv"))) if (run / "eval.csv").exists() else []
     return [float(r["global_step"]) for r in rows], [float(r["success_rate"]) for r in rows]
 
 
 def main(args: Args):
     runs = list(map(Path, args.runs))
-    evaluated = any((run / "eval.csv").exists() for run in runs)
+    evaluated = any(evaluations(run)[0] for run in runs)
     fig, axes = plt.subplots(1, 3 if evaluated else 2, figsize=(15 if evaluated else 10, 3.5))
     for run in runs:
         for ax, key in zip(axes, ("return", "success_once")):
             ax.plot(*curve(run, key, args.smooth), label=run.name)
-            ax.set_title(f"rollout {key} (mean of {args.smooth} updates)")
-        if (run / "eval.csv").exists():
+            ax.set_title(f"rollout {key} (moving mean, {args.smooth} updates)")
+        if evaluated and evaluations(run)[0]:
             axes[2].plot(*evaluations(run), marker="o", label=run.name)
             axes[2].set_title("deterministic evaluation: success rate")
     for ax in axes:

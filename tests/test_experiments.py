@@ -74,11 +74,11 @@ def test_a_trial_whose_process_dies_is_rerun_by_ray(tmp_path):
             time.sleep(0.2)
 
     threading.Thread(target=kill_the_trainer_after_its_first_update, daemon=True).start()
-    args = experiments.Args(grid="table1", tasks=[TASK], spaces=["sym"], seeds=1, total_timesteps=384,
+    args = experiments.Args(grid="table1", tasks=[TASK], spaces=["sym"], seeds=1, total_timesteps=640,
                             eval_episodes=1, out=str(out), max_parallel=1)  # fmt: skip
     results = experiments.main(args)
     assert killed and list(results) == [run_dir.name]
-    assert [int(r["update"]) for r in _rows(run_dir)] == [1, 2, 3]  # the rerun's updates, each once
+    assert [int(r["update"]) for r in _rows(run_dir)] == [1, 2, 3, 4, 5]  # the rerun's updates, each once
 
 
 @pytest.mark.parametrize(

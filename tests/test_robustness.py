@@ -138,13 +138,14 @@ def test_boolean_kwargs_from_strings():
     assert kwargs["observation_noise"] is False and kwargs["max_episode_steps"] == 20
 
 
-@pytest.mark.parametrize("name", ["evaluate", "prev_action", "dominant_finger_target"])
+@pytest.mark.parametrize("name", ["evaluate", "_prev_action", "button_joint", "prev_action", "friction"])
 def test_an_episode_buffer_that_would_overwrite_something_is_refused(name):
     from asymdex_ms.envs.episode import Buffer
     from asymdex_ms.envs.tasks.switch import SwitchEnv
 
     class Clashing(SwitchEnv):
         episode_buffers = {name: Buffer()}
+        grasp_name = "switch"  # Switch-v1's stored grasps
 
     with pytest.raises(ValueError, match=f"episode_buffers \\['{name}'\\] clash"):
         Clashing()

@@ -130,7 +130,7 @@ class BimanualEnv(BaseEnv):
         self.start = start
         self.acquisition = acquisition_for(self, start, phase, grasp_roles)  # None with the in-hand start
         self._start = self.acquisition or InHandStart(self)
-        self._check_buffer_names()
+        self._buffer_names_checked = False
         self._interaction = InteractionPhase(self)
         self._start_phase = self.acquisition if phase == "grasp" else self._interaction
         self._phase, self._phase_switched_back = self._start_phase, False
@@ -234,6 +234,7 @@ class BimanualEnv(BaseEnv):
             self._friction = FrictionRandomization(
                 dict(object=self.object_bodies(), hand=hands), self.num_envs, self.device
             )
+        self._allocate_buffers()
 
     def _load_objects(self, options: dict):
         """Build the task's objects and set ``dominant_object`` / ``facilitating_object``."""
@@ -306,8 +307,14 @@ class BimanualEnv(BaseEnv):
             self._prev_action = torch.zeros(n, sum(self._action_sizes.values()))
         self.finger_limits = {r: self._role(r).finger_target_limits() for r in ROLES}
         self.open_qpos = {r: self._role(r).open_hand_qpos() for r in ROLES}
+
+    def _allocate_buffers(self):
+        """The per-episode buffers, once the scene is loaded; their names are checked before the first time."""
+        if not self._buffer_names_checked:
+            self._check_buffer_names()
+            self._buffer_names_checked = True
         for owner, buffers in self._buffers():
-            allocate_buffers(owner, buffers, n, self.device)
+            allocate_buffers(owner, buffers, self.num_envs, self.device)
 
     # ------------------------------------------------------------------ actions
     def _checked_action(self, action) -> torch.Tensor:
@@ -587,13 +594,13 @@ class BimanualEnv(BaseEnv):
         return ((self, self.episode_buffers), (self._start, self._start.episode_buffers))
 
     def _check_buffer_names(self):
-        """A ValueError if an ``episode_buffers`` name would overwrite something: an attribute of its owner's class,
-        another buffer, or the env's own state (they share ``state["task"]``)."""
+        """A ValueError if an ``episode_buffers`` name would overwrite something: an attribute of its owner (its
+        class's or one already set), another buffer, or the env's own state (they share ``state["task"]``)."""
         per_role = ("base_target", "base_joint_target", "finger_target", "unreachable", "blocked")
-        own_state = {"prev_action", "observation_noise"} | {f"{r}_{k}" for r in ROLES for k in per_role}
+        own_state = {"prev_action", "observation_noise", "friction"} | {f"{r}_{k}" for r in ROLES for k in per_role}
         names = [name for _, buffers in self._buffers() for name in buffers]
         clashes = {n for n in names if names.count(n) > 1 or n in own_state}
-        clashes |= {n for owner, buffers in self._buffers() for n in buffers if hasattr(type(owner), n)}
+        clashes |= {n for owner, buffers in self._buffers() for n in buffers if hasattr(owner, n)}
         if clashes:
             raise ValueError(
                 f"{type(self).__name__}: episode_buffers {sorted(clashes)} clash with another buffer, an attribute or "
