@@ -15,7 +15,7 @@ import zipfile
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
-from asymdex_ms.assets import cache_dir
+from asymdex_ms.assets import build_lock, cache_dir
 
 
 class WheelError(RuntimeError):
@@ -43,15 +43,22 @@ def fetch_wheel(wheel: PinnedWheel) -> Path:
     dest = cache_dir() / wheel.name
     manifest = asdict(wheel)
     manifest["prefixes"] = list(wheel.prefixes)
-    if (dest / MANIFEST).is_file() and json.loads((dest / MANIFEST).read_text()) == manifest:
+
+    def fetched() -> bool:
+        return (dest / MANIFEST).is_file() and json.loads((dest / MANIFEST).read_text()) == manifest
+
+    if fetched():
         return dest
-    with tempfile.TemporaryDirectory(dir=cache_dir()) as tmp:
-        archive = _download(wheel, Path(tmp))
-        staging = Path(tmp) / "extracted"
-        _extract(archive, wheel, staging)
-        (staging / MANIFEST).write_text(json.dumps(manifest, indent=2))
-        shutil.rmtree(dest, ignore_errors=True)
-        staging.rename(dest)
+    with build_lock(wheel.name):
+        if fetched():  # another process fetched it while this one waited
+            return dest
+        with tempfile.TemporaryDirectory(dir=cache_dir()) as tmp:
+            archive = _download(wheel, Path(tmp))
+            staging = Path(tmp) / "extracted"
+            _extract(archive, wheel, staging)
+            (staging / MANIFEST).write_text(json.dumps(manifest, indent=2))
+            shutil.rmtree(dest, ignore_errors=True)
+            staging.rename(dest)
     return dest
 
 

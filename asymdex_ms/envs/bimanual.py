@@ -596,8 +596,7 @@ class BimanualEnv(BaseEnv):
     def _check_buffer_names(self):
         """A ValueError if an ``episode_buffers`` name would overwrite something: an attribute of its owner (its
         class's or one already set), another buffer, or the env's own state (they share ``state["task"]``)."""
-        per_role = ("base_target", "base_joint_target", "finger_target", "unreachable", "blocked")
-        own_state = {"prev_action", "observation_noise", "friction"} | {f"{r}_{k}" for r in ROLES for k in per_role}
+        own_state = {*self._own_task_state(), "observation_noise", "friction"}
         names = [name for _, buffers in self._buffers() for name in buffers]
         clashes = {n for n in names if names.count(n) > 1 or n in own_state}
         clashes |= {n for owner, buffers in self._buffers() for n in buffers if hasattr(owner, n)}
@@ -607,15 +606,21 @@ class BimanualEnv(BaseEnv):
                 f"the env's own state ({sorted(own_state)}): rename them"
             )
 
-    def get_state_dict(self):
-        state = super().get_state_dict()
-        state["task"] = dict(
+    def _own_task_state(self) -> dict:
+        """The env's own part of ``state["task"]``: the previous action and each hand's targets."""
+        return dict(
             prev_action=self._prev_action.clone(),
             **{f"{r}_base_target": torch.cat(self._base_target[r], dim=-1).clone() for r in ROLES},
             **{f"{r}_base_joint_target": self._base_joint_target[r].clone() for r in ROLES},
             **{f"{r}_finger_target": self._finger_target[r].clone() for r in ROLES},
             **{f"{r}_unreachable": _rows(self._unreachable[r]) for r in ROLES},
             **{f"{r}_blocked": _rows(self._blocked[r]) for r in ROLES},
+        )
+
+    def get_state_dict(self):
+        state = super().get_state_dict()
+        state["task"] = dict(
+            **self._own_task_state(),
             **{name: _rows(getattr(owner, name)) for owner, buffers in self._buffers() for name in buffers},
         )
         if self._observation_noise:
