@@ -2,6 +2,10 @@
 
 Episode i is reset with seed ``--seed + i`` (asymdex space, default alpha and randomization, one CPU env) and
 driven by the scripted, privileged controller in ``asymdex_ms/solutions``. The last line is the success rate.
+The episodes run one after another in one env, and on the CPU sim PhysX keeps contact state across a reset (the
+env's state is the same, the first step differs when objects start in contact; ManiSkill's
+RotateSingleObjectInHand does the same): an episode can end differently when run alone (``--seed 5 --episodes 1``)
+than after others. A rate is reproduced by the same ``--seed`` and ``--episodes``.
 With ``--record-dir`` the successful episodes are written as ManiSkill trajectories (``RecordEpisode``: .h5 and
 .json, env states and actions), which ManiSkill's replay tool replays and converts once our envs are registered
 (``python -m asymdex_ms.run mani_skill.trajectory.replay_trajectory --traj-path DIR/<env id>.h5 ...``);

@@ -169,6 +169,25 @@ def test_first_steps_are_calm(env_factory, env_id):
             assert (obj.pose.p - p).norm() < 0.02, (seed, obj.name)
 
 
+@pytest.mark.parametrize("env_id", ["BottleCap-v1", "BlockInCupArm-v1"])
+def test_drive_targets_are_set_as_maniskill_sets_them(env_factory, env_id):
+    """The agents' CPU shortcut (`hand_agent._DirectCPUTargets`) sets the very targets ManiSkill's own path sets,
+    for every controller of both hands (the arm task's Ability hand has the mimic controller)."""
+    env = env_factory(env_id, facilitating_hand="ability") if env_id in ARM_TASKS else env_factory(env_id)
+    env.reset(seed=0)
+    g = torch.Generator().manual_seed(0)
+    for agent in env.unwrapped.agent.agents:
+        for name, controller in agent.controller.controllers.items():
+            index = controller.active_joint_indices
+            low, high = agent.robot.get_qlimits()[0, index].clamp(-3.0, 3.0).unbind(-1)
+            targets = (low + (high - low) * torch.rand(len(index), generator=g)).unsqueeze(0)
+            controller.set_drive_targets(targets)
+            ours = agent.robot.get_drive_targets()[:, index].clone()
+            agent.robot.set_joint_drive_targets(targets, controller.joints, index)  # ManiSkill's path
+            assert torch.equal(ours, agent.robot.get_drive_targets()[:, index]), (agent.uid, name)
+            assert torch.allclose(ours, targets), (agent.uid, name)
+
+
 def test_nan_action_raises(env_factory):
     env = env_factory()
     env.reset(seed=0)

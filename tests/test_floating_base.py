@@ -53,3 +53,17 @@ def test_three_joint_euler_chain_would_lock():
     # and the controller's float32 sees it as singular too, far below any configuration it steers through (> 0.3)
     _, J32 = floating_base.wrist_frames(q.float())
     assert floating_base.manipulability(J32[:, :, :3]) < 1e-4
+
+
+def test_closed_forms_match_linear_algebra():
+    """The wrist solve's closed forms: the cofactors span the Jacobian's null space and their squares sum to
+    det(J J^T); the adjugate solve matches LAPACK's."""
+    torch.manual_seed(2)
+    q = torch.randn(500, 4, dtype=torch.float64)
+    _, J = floating_base.wrist_frames(q)
+    n = floating_base._cofactors(J)
+    assert (J @ n.unsqueeze(-1)).abs().max() < 1e-12
+    assert torch.allclose((n**2).sum(-1), floating_base.manipulability(J), atol=1e-12)
+    A = J @ J.transpose(1, 2) + 0.05**2 * torch.eye(3, dtype=torch.float64)
+    e = torch.randn(500, 3, dtype=torch.float64)
+    assert torch.allclose(floating_base._solve3(A, e), torch.linalg.solve(A, e.unsqueeze(-1)).squeeze(-1), atol=1e-9)

@@ -28,6 +28,19 @@ def test_log_exp_round_trip():
     assert same_rotation(q2, q, 1e-5)
 
 
+@pytest.mark.parametrize("angle", [0.0, 1e-5, 1e-3, 1e-2, 0.2, 0.3, 1.0, 3.0, math.pi])
+def test_exp_and_log_keep_float32_precision(angle):
+    """The left Jacobian's coefficients in float32 against float64, at every angle: their plain forms lose digits to
+    cancellation at small angles ((1 - cos t) / t^2 was off by ~1e-4 at t = 1e-3)."""
+    g = torch.Generator().manual_seed(2)
+    w = torch.nn.functional.normalize(torch.randn(256, 3, generator=g), dim=-1) * angle
+    twist = torch.cat([torch.randn(256, 3, generator=g), w], -1)
+    p, q = se3.exp(twist)
+    p64, _ = se3.exp(twist.double())
+    assert (p.double() - p64).abs().max() < 2e-6
+    assert (se3.log(p, q).double() - se3.log(p.double(), q.double())).abs().max() < 2e-6
+
+
 def test_power_splits_a_displacement():
     g = torch.Generator().manual_seed(1)
     p, q = random_poses(64, g)

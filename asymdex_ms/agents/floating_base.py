@@ -14,31 +14,47 @@ import torch
 
 from asymdex_ms.envs import se3
 
-_COFACTOR_SIGNS = torch.tensor([1.0, -1.0, 1.0, -1.0])
-
-
-def _rotations(q_rot: torch.Tensor) -> torch.Tensor:
-    """(N, 4) joint angles -> (N, 4, 3, 3) rotations about the joints' local axes z, x, y, z."""
-    c, s = q_rot.cos(), q_rot.sin()
-    o, i = torch.zeros_like(c[:, 0]), torch.ones_like(c[:, 0])
-    rz = lambda k: [c[:, k], -s[:, k], o, s[:, k], c[:, k], o, o, o, i]  # noqa: E731
-    rx = [i, o, o, o, c[:, 1], -s[:, 1], o, s[:, 1], c[:, 1]]
-    ry = [c[:, 2], o, s[:, 2], o, i, o, -s[:, 2], o, c[:, 2]]
-    return torch.stack([torch.stack(m, -1) for m in (rz(0), rx, ry, rz(3))], 1).view(-1, 4, 3, 3)
+_EYE3 = torch.eye(3)
 
 
 def wrist_frames(q_rot: torch.Tensor):
-    """Base rotation (N, 3, 3) and angular Jacobian (N, 3, 4): the world axis of each joint."""
-    r = _rotations(q_rot)
-    r12 = r[:, 0] @ r[:, 1]
-    r123 = r12 @ r[:, 2]
-    axes = torch.stack([r[:, 0, :, 2], r[:, 0, :, 0], r12[:, :, 1], r123[:, :, 2]], -1)
-    return r123 @ r[:, 3], axes
+    """Base rotation (N, 3, 3) and angular Jacobian (N, 3, 4): the world axis of each joint.
+
+    Rz(q0) Rx(q1) Ry(q2) Rz(q3) in closed form, column by column; the joint axes are columns of the partial
+    products (z of the world, x after q0, y after q0 q1, z after q0 q1 q2)."""
+    c, s = q_rot.cos().unsqueeze(-1).unbind(1), q_rot.sin().unsqueeze(-1).unbind(1)
+    zero = torch.zeros_like(c[0])
+    x0 = torch.cat([c[0], s[0], zero], -1)  # Rz(q0) x
+    y1 = torch.cat([-s[0] * c[1], c[0] * c[1], s[1]], -1)  # Rz(q0) Rx(q1) y
+    z1 = torch.cat([s[0] * s[1], -c[0] * s[1], c[1]], -1)  # Rz(q0) Rx(q1) z
+    x2, z2 = c[2] * x0 - s[2] * z1, s[2] * x0 + c[2] * z1  # after Ry(q2)
+    R = torch.stack([c[3] * x2 + s[3] * y1, c[3] * y1 - s[3] * x2, z2], -1)
+    return R, torch.stack([torch.cat([zero, zero, torch.ones_like(zero)], -1), x0, y1, z2], -1)
 
 
 def manipulability(J: torch.Tensor) -> torch.Tensor:
     """det(J J^T); 0 at a singularity."""
     return torch.linalg.det(J @ J.transpose(1, 2))
+
+
+def _dot(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
+    return (a * b).sum(-1)
+
+
+def _cofactors(J: torch.Tensor) -> torch.Tensor:
+    """(N, 4) signed 3x3 minors of the (N, 3, 4) Jacobian: they span its null space, and their squares sum to
+    det(J J^T) (Cauchy-Binet), the manipulability."""
+    a, b, c, d = J.unbind(-1)
+    ab, cd = torch.linalg.cross(a, b), torch.linalg.cross(c, d)
+    return torch.stack([_dot(b, cd), -_dot(a, cd), _dot(ab, d), -_dot(ab, c)], -1)
+
+
+def _solve3(A: torch.Tensor, e: torch.Tensor) -> torch.Tensor:
+    """A^-1 e for invertible (N, 3, 3) A and (N, 3) e, by the adjugate: with rows r_i, A^-1 = [r1 x r2, r2 x r0,
+    r0 x r1] / det A."""
+    r0, r1, r2 = A.unbind(1)
+    adjugate = torch.stack([torch.linalg.cross(r1, r2), torch.linalg.cross(r2, r0), torch.linalg.cross(r0, r1)], -1)
+    return (adjugate @ e.unsqueeze(-1)).squeeze(-1) / _dot(r0, adjugate[:, :, 0]).unsqueeze(-1)
 
 
 def solve_wrist(q_rot, target_q, iters: int = 1, damping: float = 0.05, gain: float = 0.3, max_null_step: float = 0.05):
@@ -47,22 +63,22 @@ def solve_wrist(q_rot, target_q, iters: int = 1, damping: float = 0.05, gain: fl
     One damped-least-squares step per iteration; called every control step from the measured joints,
     so the base converges on the target over a few steps (rate-limited actions keep errors small).
     The null-space step is capped (rad per call): joints moving fast in opposite directions would
-    cancel only if the PD drives tracked them perfectly, so it is kept slow.
+    cancel only if the PD drives tracked them perfectly, so it is kept slow. The 3x3 algebra is in closed
+    form (no LAPACK call, which costs ten small tensor ops).
     """
     target_R = se3.quaternion_to_matrix(target_q)
-    eye3 = torch.eye(3, dtype=q_rot.dtype, device=q_rot.device)
+    damped = damping**2 * _EYE3.to(q_rot)
     q = q_rot
     for _ in range(iters):
         R, J = wrist_frames(q)
         err = se3.rotation_vector(target_R @ R.transpose(1, 2))
-        JJt = J @ J.transpose(1, 2)
-        dq = (J.transpose(1, 2) @ torch.linalg.solve(JJt + damping**2 * eye3, err.unsqueeze(-1))).squeeze(-1)
+        dq = (J.transpose(1, 2) @ _solve3(J @ J.transpose(1, 2) + damped, err).unsqueeze(-1)).squeeze(-1)
         # Null space of J (one direction: the cofactors), stepped up the manipulability gradient.
-        minors = torch.stack([J[:, :, [1, 2, 3]], J[:, :, [0, 2, 3]], J[:, :, [0, 1, 3]], J[:, :, [0, 1, 2]]], 1)
-        n = torch.linalg.det(minors) * _COFACTOR_SIGNS.to(q)
-        n = n / n.norm(dim=-1, keepdim=True).clamp_min(1e-6)
+        cofactors = _cofactors(J)
+        m = (cofactors**2).sum(-1)
+        n = cofactors / m.sqrt().unsqueeze(-1).clamp_min(1e-6)
         h = 1e-3
-        slope = (manipulability(wrist_frames(q + h * n)[1]) - manipulability(J)) / h
+        slope = ((_cofactors(wrist_frames(q + h * n)[1]) ** 2).sum(-1) - m) / h
         q = q + dq + (gain * slope).clamp(-max_null_step, max_null_step).unsqueeze(-1) * n
     return q
 

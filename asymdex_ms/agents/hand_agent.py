@@ -14,7 +14,7 @@ from dataclasses import dataclass
 import torch
 from mani_skill.agents.base_agent import BaseAgent
 from mani_skill.agents.controllers import PDJointPosControllerConfig, PDJointPosMimicControllerConfig
-from mani_skill.agents.controllers.pd_joint_pos import PDJointPosMimicController
+from mani_skill.agents.controllers.pd_joint_pos import PDJointPosController, PDJointPosMimicController
 from mani_skill.utils.structs import Link
 
 # Collision-group-2 bits: shapes sharing a set bit never collide. ManiSkill itself uses bits 29-31 (self-collision
@@ -22,7 +22,32 @@ from mani_skill.utils.structs import Link
 COLLISION_BITS = {"right": 26, "left": 27}
 
 
-class _ClampedMimicController(PDJointPosMimicController):
+class _DirectCPUTargets:
+    """Sets the drive targets on the CPU sim straight on SAPIEN's joints. ManiSkill's CPU path converts every
+    joint's target to a tensor and back (~15 us a joint, ~30 joints a hand, every control step); the targets
+    set are the same float32 values. The GPU sim keeps ManiSkill's batched path."""
+
+    def _initialize_joints(self):
+        super()._initialize_joints()
+        self._px_joints = [joint._objs[0] for joint in self.joints]
+
+    def set_drive_targets(self, targets):
+        if self.scene.gpu_sim_enabled:
+            return super().set_drive_targets(targets)
+        for joint, target in zip(self._px_joints, targets[0].tolist()):
+            joint.set_drive_target(target)
+
+
+class _PDJointPosController(_DirectCPUTargets, PDJointPosController):
+    """ManiSkill's `pd_joint_pos` controller."""
+
+
+@dataclass
+class _PDJointPosControllerConfig(PDJointPosControllerConfig):
+    controller_cls = _PDJointPosController
+
+
+class _ClampedMimicController(_DirectCPUTargets, PDJointPosMimicController):
     """Mimic controller whose drive targets are clamped to the joint limits (a mimic target can exceed them)."""
 
     def _initialize_joints(self):
@@ -97,7 +122,7 @@ class HandAgent(BaseAgent):
             controllers["coupled"] = self._pd_config(joints, ClampedMimicControllerConfig, mimic=mimic)
         return dict(pd_joint_pos=controllers)
 
-    def _pd_config(self, joints, config_cls=PDJointPosControllerConfig, **kwargs):
+    def _pd_config(self, joints, config_cls=_PDJointPosControllerConfig, **kwargs):
         stiffness, damping, force_limit = (list(gains) for gains in zip(*map(self._gains, joints)))
         return config_cls(joints, None, None, stiffness, damping, force_limit, normalize_action=False, **kwargs)
 

@@ -42,4 +42,5 @@ def split_relative_command(P_f: tuple, xi_d: tuple, delta_p: torch.Tensor, delta
     # D = xi_r_hat * xi_r^-1 in P_f, then W = P_f * D * P_f^-1 in the world.
     D = se3.pose_mul(xi_r[0] + delta_p, target_q, *se3.pose_inv(*xi_r))
     W = se3.pose_mul(*se3.pose_mul(*P_f, *D), *se3.pose_inv(*P_f))
-    return se3.power(*W, alpha), se3.power(*W, alpha - 1.0)
+    twist = se3.log(*W)
+    return se3.exp(alpha * twist), se3.exp((alpha - 1.0) * twist)

@@ -49,6 +49,7 @@ _H = _hamilton()
 _C = _rotation_basis()
 _CONJ = torch.tensor([1.0, -1.0, -1.0, -1.0])
 _EYE3 = torch.eye(3)
+_SKEW_ROWS, _SKEW_COLS = torch.tensor([2, 0, 1]), torch.tensor([1, 2, 0])  # (R - R^T)[i, j] = 2 sin(a) axis
 
 
 def quaternion_multiply(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
@@ -86,29 +87,47 @@ def axis_angle(q: torch.Tensor) -> torch.Tensor:
 
 def rotation_vector(R: torch.Tensor) -> torch.Tensor:
     """Rotation matrices (N, 3, 3) -> rotation vectors (N, 3), angle in [0, pi]."""
-    v = torch.stack([R[:, 2, 1] - R[:, 1, 2], R[:, 0, 2] - R[:, 2, 0], R[:, 1, 0] - R[:, 0, 1]], -1) / 2  # sin(a) axis
+    v = (R - R.transpose(1, 2))[:, _SKEW_ROWS, _SKEW_COLS] / 2  # sin(a) axis
     s = v.norm(dim=-1, keepdim=True)
     cos = ((R.diagonal(dim1=1, dim2=2).sum(-1, keepdim=True) - 1) / 2).clamp(-1, 1)
     angle = torch.atan2(s, cos)
-    # Near pi, sin(a) -> 0 and v loses the axis: read it from the symmetric part, (R + R^T)/2 = cos I + (1 - cos) a a^T.
-    aaT = ((R + R.transpose(1, 2)) / 2 - cos.unsqueeze(-1) * _EYE3.to(R)) / (1 - cos).clamp_min(1e-6).unsqueeze(-1)
-    k = aaT.diagonal(dim1=1, dim2=2).argmax(-1)
-    col = aaT[torch.arange(len(R), device=R.device), :, k]
-    axis_pi = col / col.norm(dim=-1, keepdim=True).clamp_min(1e-9)
-    axis_pi = torch.where((axis_pi * v).sum(-1, keepdim=True) < 0, -axis_pi, axis_pi)
-    axis = torch.where(cos < -0.9, axis_pi, v / s.clamp_min(1e-12))
+    axis = v / s.clamp_min(1e-12)
+    near_pi = cos < -0.9
+    if R.is_cuda or near_pi.any():  # (on the GPU without asking, which would wait for it)
+        axis = torch.where(near_pi, _axis_near_pi(R, cos, v), axis)
     return torch.where((s < 1e-7) & (cos > 0), v, axis * angle)
 
 
-def _left_jacobian(w: torch.Tensor) -> torch.Tensor:
-    """SO(3) left Jacobian V(w), which maps a twist's linear part to the translation of exp(twist)."""
-    theta = w.norm(dim=-1, keepdim=True).unsqueeze(-1)
-    small = theta < 1e-4
-    t = torch.where(small, 1.0, theta)
-    a = torch.where(small, 0.5 - theta**2 / 24, (1 - torch.cos(t)) / t**2)
-    b = torch.where(small, 1.0 / 6 - theta**2 / 120, (t - torch.sin(t)) / t**3)
-    W = skew(w)
-    return torch.eye(3, device=w.device, dtype=w.dtype) + a * W + b * (W @ W)
+def _axis_near_pi(R: torch.Tensor, cos: torch.Tensor, v: torch.Tensor) -> torch.Tensor:
+    """Near pi, sin(a) -> 0 and v loses the axis: it is read from the symmetric part,
+    (R + R^T)/2 = cos I + (1 - cos) a a^T, with the sign of v."""
+    aaT = ((R + R.transpose(1, 2)) / 2 - cos.unsqueeze(-1) * _EYE3.to(R)) / (1 - cos).clamp_min(1e-6).unsqueeze(-1)
+    k = aaT.diagonal(dim1=1, dim2=2).argmax(-1)
+    col = aaT[torch.arange(len(R), device=R.device), :, k]
+    axis = col / col.norm(dim=-1, keepdim=True).clamp_min(1e-9)
+    return torch.where((axis * v).sum(-1, keepdim=True) < 0, -axis, axis)
+
+
+def _left_jacobian_apply(w: torch.Tensor, v: torch.Tensor) -> torch.Tensor:
+    """V(w) v for the SO(3) left Jacobian V = I + a W + b W^2 (W = [w]x), which maps a twist's linear part to
+    the translation of exp(twist). a = (1 - cos t) / t^2 is taken in its half-angle form, and b by its series
+    below t = 0.3: the plain forms lose most of their digits to cancellation at small angles in float32."""
+    theta = w.norm(dim=-1, keepdim=True)
+    t = theta.clamp_min(1e-6)
+    a = torch.where(theta < 1e-4, 0.5 - theta**2 / 24, 2 * (torch.sin(t / 2) / t) ** 2)
+    b = torch.where(theta < 0.3, 1 / 6 - theta**2 / 120 + theta**4 / 5040, (t - torch.sin(t)) / t**3)
+    wv = torch.linalg.cross(w, v)
+    return v + a * wv + b * torch.linalg.cross(w, wv)
+
+
+def _left_jacobian_solve(w: torch.Tensor, p: torch.Tensor) -> torch.Tensor:
+    """V(w)^-1 p in closed form: V^-1 = I - W/2 + c W^2 with c = 1/t^2 - cot(t/2) / (2t) for angles t in
+    [0, pi], by its series below t = 0.3 (cancellation, as in `_left_jacobian_apply`)."""
+    theta = w.norm(dim=-1, keepdim=True)
+    t = theta.clamp_min(0.3)
+    c = torch.where(theta < 0.3, 1 / 12 + theta**2 / 720 + theta**4 / 30240, 1 / t**2 - 0.5 / (t * torch.tan(t / 2)))
+    wp = torch.linalg.cross(w, p)
+    return p - 0.5 * wp + c * torch.linalg.cross(w, wp)
 
 
 def pose_mul(p1, q1, p2, q2):
@@ -124,15 +143,13 @@ def pose_inv(p, q):
 def log(p: torch.Tensor, q: torch.Tensor) -> torch.Tensor:
     """SE(3) log: pose -> twist (v, w) of shape (N, 6) with exp(twist) == pose."""
     w = axis_angle(q)
-    v = torch.linalg.solve(_left_jacobian(w), p.unsqueeze(-1)).squeeze(-1)
-    return torch.cat([v, w], dim=-1)
+    return torch.cat([_left_jacobian_solve(w, p), w], dim=-1)
 
 
 def exp(twist: torch.Tensor):
     """SE(3) exp: twist (N, 6) -> pose (p, q)."""
     v, w = twist[:, :3], twist[:, 3:]
-    p = (_left_jacobian(w) @ v.unsqueeze(-1)).squeeze(-1)
-    return p, axis_angle_to_quaternion(w)
+    return _left_jacobian_apply(w, v), axis_angle_to_quaternion(w)
 
 
 def power(p, q, c):

@@ -63,7 +63,9 @@ def score(env, role: str, annotation: PreGrasp, seeds: int) -> tuple:
     u.acquisition.set_pregrasp(role, annotation)
     firm, lifts = 0, []
     for seed in range(seeds):
-        env.reset(seed=seed)
+        # a rebuilt scene: PhysX keeps contact state across a plain reset, and a score would depend on the
+        # candidates scored before it (the saved one then scored 0/1 firm in a fresh env instead of 1/1)
+        env.reset(seed=seed, options=dict(reconfigure=True))
         obj = getattr(u, f"{role}_object")
         rest = obj.pose.p[0, 2].item()
         firm += bool(close_and_lift(env).all())

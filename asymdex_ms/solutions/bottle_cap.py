@@ -62,11 +62,12 @@ class BottleCapSolution:
         return asymdex_action(u, fingers, position_error, rotation_error)
 
     def _advance(self, position_error, rotation_error):
-        """Next phase: aligned (1 cm, 0.05 rad; at most 50 steps), inserted (4 mm; at most 15), squeezed (6 steps)."""
+        """Next phase: aligned (1 cm, 0.05 rad; at most 70 steps), inserted (4 mm; at most 15), squeezed (6 steps).
+        Aligning from 0.72-0.74 m away takes ~55 steps: cut at 50, 3 of seeds 0-19 missed the cap."""
         self.since += 1
         done = torch.stack(
             [
-                ((position_error < 0.01) & (rotation_error < 0.05)) | (self.since > 50),
+                ((position_error < 0.01) & (rotation_error < 0.05)) | (self.since > 70),
                 (position_error < 0.004) | (self.since > 15),
                 self.since >= 6,
                 torch.zeros_like(self.since, dtype=torch.bool),

@@ -41,9 +41,10 @@ class BlockInCupEnv(BimanualEnv):
     **Success Conditions:**
     - the block centre is within 0.035 m of the cup centre (only possible with the block inside).
 
-    Calibrated with the reference solution (``asymdex_ms/solutions/block_in_cup.py``: carry the block over the
-    mouth, open the hand; 60/60 on seeds 0-59, 105 steps on average over seeds 0-19; ``python -m asymdex_ms.solve
-    --env-id BlockInCup-v1 --episodes 20``):
+    Calibrated with the reference solution (``asymdex_ms/solutions/block_in_cup.py``: carry the block over the mouth,
+    open the hand; 54/60 on seeds 0-59, 107 steps on average over seeds 0-19 (60/60 and 105 before the control
+    path's closed forms changed the last bits of a step: such bits move the rate by up to 6 seeds in 60); ``python
+    -m asymdex_ms.solve --env-id BlockInCup-v1 --episodes 20``):
     - the block is a 4 cm cube (it was 5 cm): a 5 cm cube wedged diagonally across the 8 cm mouth, 4.8-5.0 cm
       above the cup's centre, and only drops within ~2 mm of the axis went in. 4 cm in 8 cm is the real-world
       task's ratio (a 5 cm block, a 10 cm cup); even the cube's space diagonal (6.9 cm) fits the mouth. A 10 cm

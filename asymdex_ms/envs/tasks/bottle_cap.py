@@ -45,7 +45,8 @@ class BottleCapEnv(BimanualEnv):
     with one fingertip dragging it along the axis in 10/10 episodes, once by an accidental flick at step 11,
     and a palm-down hand rolling about its forearm flicked it off in 12 steps; none of these grips the cap.
     The reference solution (``asymdex_ms/solutions/bottle_cap.py``: a scissor grip between the index and middle
-    fingers, then a pull) succeeds on 58 of 60 seeds (0-59) under this condition, in 79 steps on average
+    fingers, then a pull) succeeds on 56 of 60 seeds (0-59) under this condition, in 83 steps on average over
+    seeds 0-19 (58 of 60 before the control path's closed forms; its alignment may take 70 steps)
     (`python -m asymdex_ms.solve --env-id BottleCap-v1 --episodes 60`). "Held" reads PhysX's contacts of the
     last physics step, which a saved state does not hold: right after ``set_state_dict``, before a step,
     ``evaluate`` reports a gripped cap as not held. ``info["cap_held"]`` is evaluated only once the cap is off

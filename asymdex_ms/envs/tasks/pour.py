@@ -44,8 +44,8 @@ class PourEnv(ArmBimanualEnv):
 
     Calibrated with the reference solution (``asymdex_ms/solutions/pour.py``: carry the small cup upright above the
     big one, tip it about the axis across its handle at 0.02 rad per step, lower it once poured), which succeeds
-    on 19 of seeds 0-19 in 250 steps on average, and on 31 of seeds 20-59
-    (``python -m asymdex_ms.solve --env-id Pour-v1 --episodes 20``):
+    on 20 of seeds 0-19 in 252 steps on average, and on 25 of seeds 20-59 (19, 250 and 31 before the control
+    path's closed forms) (``python -m asymdex_ms.solve --env-id Pour-v1 --episodes 20``):
     - ``default_alpha = 1``: the facilitating hand holds its cup still while the dominant hand pours (Eq. 1's
       alpha is the paper's free hyperparameter). The big cup stands on an open palm, held by contact alone, and
       Eq. 1 turns it by (1 - alpha) of every relative tip, the other way, about the dominant base. The solution

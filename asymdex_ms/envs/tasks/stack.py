@@ -31,12 +31,13 @@ class StackEnv(BimanualEnv):
     **Success Conditions:**
     - the cup centres are within 0.02 m (the small cup nested within 5 mm of the other's bottom).
 
-    Calibrated with the reference solution (``asymdex_ms/solutions/stack.py``: turn the small cup upright, carry
-    it over the mouth, lower it in; 19/20 on seeds 0-19 in 77 steps on average, 57/60 on seeds 0-59;
-    ``python -m asymdex_ms.solve --env-id Stack-v1 --episodes 20``): the facilitating hand starts turned so that
-    the cup stands upright (1.0-1.2 deg after 60 steps, seeds 0-2; it was 17.8 deg; the cup grasp is made in that
-    pose). The facilitating grasp keeps the cup while the small cup is pressed into it (aimed 1 cm below where it
-    rests): the cup stays within 3.4 mm of where the grasp holds it (seeds 0-4).
+    Calibrated with the reference solution (``asymdex_ms/solutions/stack.py``: turn the small cup upright, carry it over
+    the mouth, lower it in; 20/20 on seeds 0-19 in 78 steps on average, 58/60 on seeds 0-59 (19/20 and 57/60 before
+    the control path's closed forms: such bits move a rate by up to 6 seeds in 60); ``python -m asymdex_ms.solve
+    --env-id Stack-v1 --episodes 20``): the facilitating hand starts turned so that the cup stands upright (1.0-1.2
+    deg after 60 steps, seeds 0-2; it was 17.8 deg; the cup grasp is made in that pose). The facilitating grasp
+    keeps the cup while the small cup is pressed into it (aimed 1 cm below where it rests): the cup stays within 3.4
+    mm of where the grasp holds it (seeds 0-4).
 
     **Failure:** either cup falls to the ground (episodes also end at the time limit: 150 control
     steps = 2.5 s at 60 Hz).

@@ -49,10 +49,10 @@ class SwitchEnv(BimanualEnv):
     The rocker is momentary: a detent (``building.seat_with_detent``) holds it at 0 up to
     ``button_hold_torque`` = 0.01 N m (a 0.55 N push at its end) and returns it when let go.
 
-    Solvable as it stands: the reference solution (``asymdex_ms/solutions/switch.py``: the palm turned to the end
-    face, the index bent, its fingertip pressing the rocker's raised end) succeeds on 60/60 seeds (0-59), in 52
-    steps on average over seeds 0-19, with only the index's distal phalanx on the button and the switch within 8 mm
-    of its grasp place.
+    Solvable as it stands: the reference solution (``asymdex_ms/solutions/switch.py``: the palm turned to the end face,
+    the index bent, its fingertip pressing the rocker's raised end) succeeds on 56/60 seeds (0-59; 60/60 before the
+    control path's closed forms), in 52 steps on average over seeds 0-19, with only the index's distal phalanx on
+    the button and the switch within 8 mm of its grasp place.
     """
 
     housing_radius, housing_half_length = BOTTLE_RADIUS, BOTTLE_HALF_LENGTH
