@@ -67,7 +67,7 @@ def solve_wrist(q_rot, target_q, iters: int = 1, damping: float = 0.05, gain: fl
     form (no LAPACK call, which costs ten small tensor ops).
     """
     target_R = se3.quaternion_to_matrix(target_q)
-    damped = damping**2 * _EYE3.to(q_rot)
+    damped = damping**2 * se3.on(_EYE3, q_rot)
     q = q_rot
     for _ in range(iters):
         R, J = wrist_frames(q)

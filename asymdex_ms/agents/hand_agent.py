@@ -24,7 +24,7 @@ COLLISION_BITS = {"right": 26, "left": 27}
 
 class _DirectCPUTargets:
     """Sets the drive targets on the CPU sim straight on SAPIEN's joints. ManiSkill's CPU path converts every
-    joint's target to a tensor and back (~15 us a joint, ~30 joints a hand, every control step); the targets
+    joint's target to a tensor and back (~10 us a joint, 31 joints a Shadow hand, every control step); the targets
     set are the same float32 values. The GPU sim keeps ManiSkill's batched path."""
 
     def _initialize_joints(self):
@@ -34,7 +34,7 @@ class _DirectCPUTargets:
     def set_drive_targets(self, targets):
         if self.scene.gpu_sim_enabled:
             return super().set_drive_targets(targets)
-        for joint, target in zip(self._px_joints, targets[0].tolist()):
+        for joint, target in zip(self._px_joints, targets[0].tolist(), strict=True):
             joint.set_drive_target(target)
 
 

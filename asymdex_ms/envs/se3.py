@@ -50,19 +50,29 @@ _C = _rotation_basis()
 _CONJ = torch.tensor([1.0, -1.0, -1.0, -1.0])
 _EYE3 = torch.eye(3)
 _SKEW_ROWS, _SKEW_COLS = torch.tensor([2, 0, 1]), torch.tensor([1, 2, 0])  # (R - R^T)[i, j] = 2 sin(a) axis
+_COPIES = {}
+
+
+def on(constant: torch.Tensor, like: torch.Tensor, dtype=None) -> torch.Tensor:
+    """A module constant on ``like``'s device (in ``like``'s dtype, or ``dtype``), copied there once: a copy to the
+    GPU on every call would make the host wait for the GPU each time."""
+    key = (id(constant), like.device, dtype or like.dtype)
+    if key not in _COPIES:
+        _COPIES[key] = constant.to(like.device, dtype or like.dtype)
+    return _COPIES[key]
 
 
 def quaternion_multiply(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
-    left = (a @ _H.view(4, 16).to(a)).view(-1, 4, 4)  # sum_i a_i H[i]
+    left = (a @ on(_H, a).view(4, 16)).view(-1, 4, 4)  # sum_i a_i H[i]
     return (b.unsqueeze(1) @ left).squeeze(1)
 
 
 def quaternion_invert(q: torch.Tensor) -> torch.Tensor:
-    return q * _CONJ.to(q)
+    return q * on(_CONJ, q)
 
 
 def quaternion_to_matrix(q: torch.Tensor) -> torch.Tensor:
-    return ((q.unsqueeze(2) * q.unsqueeze(1)).view(-1, 16) @ _C.view(16, 9).to(q)).view(-1, 3, 3)
+    return ((q.unsqueeze(2) * q.unsqueeze(1)).view(-1, 16) @ on(_C, q).view(16, 9)).view(-1, 3, 3)
 
 
 def quaternion_apply(q: torch.Tensor, v: torch.Tensor) -> torch.Tensor:
@@ -87,7 +97,7 @@ def axis_angle(q: torch.Tensor) -> torch.Tensor:
 
 def rotation_vector(R: torch.Tensor) -> torch.Tensor:
     """Rotation matrices (N, 3, 3) -> rotation vectors (N, 3), angle in [0, pi]."""
-    v = (R - R.transpose(1, 2))[:, _SKEW_ROWS, _SKEW_COLS] / 2  # sin(a) axis
+    v = (R - R.transpose(1, 2))[:, on(_SKEW_ROWS, R, torch.long), on(_SKEW_COLS, R, torch.long)] / 2  # sin(a) axis
     s = v.norm(dim=-1, keepdim=True)
     cos = ((R.diagonal(dim1=1, dim2=2).sum(-1, keepdim=True) - 1) / 2).clamp(-1, 1)
     angle = torch.atan2(s, cos)
@@ -101,7 +111,7 @@ def rotation_vector(R: torch.Tensor) -> torch.Tensor:
 def _axis_near_pi(R: torch.Tensor, cos: torch.Tensor, v: torch.Tensor) -> torch.Tensor:
     """Near pi, sin(a) -> 0 and v loses the axis: it is read from the symmetric part,
     (R + R^T)/2 = cos I + (1 - cos) a a^T, with the sign of v."""
-    aaT = ((R + R.transpose(1, 2)) / 2 - cos.unsqueeze(-1) * _EYE3.to(R)) / (1 - cos).clamp_min(1e-6).unsqueeze(-1)
+    aaT = ((R + R.transpose(1, 2)) / 2 - cos.unsqueeze(-1) * on(_EYE3, R)) / (1 - cos).clamp_min(1e-6).unsqueeze(-1)
     k = aaT.diagonal(dim1=1, dim2=2).argmax(-1)
     col = aaT[torch.arange(len(R), device=R.device), :, k]
     axis = col / col.norm(dim=-1, keepdim=True).clamp_min(1e-9)
