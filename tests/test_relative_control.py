@@ -44,8 +44,8 @@ def test_exp_and_log_keep_float32_precision(angle):
 def test_power_splits_a_displacement():
     g = torch.Generator().manual_seed(1)
     p, q = random_poses(64, g)
-    a = se3.power(p, q, 0.3)
-    b = se3.power(p, q, 0.7)
+    twist = se3.log(p, q)
+    a, b = se3.exp(0.3 * twist), se3.exp(0.7 * twist)  # T**0.3 and T**0.7, as Eq. 1 splits a displacement
     p2, q2 = se3.pose_mul(*a, *b)
     assert torch.allclose(p2, p, atol=1e-5) and same_rotation(q2, q, 1e-5)
 

@@ -1,7 +1,7 @@
 """Batched SE(3)/SO(3) helpers on torch tensors (quaternions are wxyz, as in SAPIEN/ManiSkill).
 
 Poses are passed as (p, q) pairs of shape (N, 3) and (N, 4). The log/exp maps give a proper
-difference of two poses (no Euler-angle subtraction) and let a displacement be scaled (``power``).
+difference of two poses (no Euler-angle subtraction) and let a displacement be scaled: T**c = exp(c log T).
 These run every control step, so each is a handful of tensor ops: the quaternion product and the
 quaternion -> matrix map are products with constant tensors.
 """
@@ -160,11 +160,6 @@ def exp(twist: torch.Tensor):
     """SE(3) exp: twist (N, 6) -> pose (p, q)."""
     v, w = twist[:, :3], twist[:, 3:]
     return _left_jacobian_apply(w, v), axis_angle_to_quaternion(w)
-
-
-def power(p, q, c):
-    """The displacement T**c (c a float or (N, 1) tensor): the same screw motion, scaled by c."""
-    return exp(c * log(p, q))
 
 
 def rotation_error(q_target: torch.Tensor, q: torch.Tensor) -> torch.Tensor:
