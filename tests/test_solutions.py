@@ -132,20 +132,24 @@ def test_the_index_fingertip_presses_the_rocker_and_the_switch_stays_in_its_gras
 def test_the_lid_is_turned_by_the_middle_fingertip_alone_not_the_wrist():
     """TwistLid-v1's 3 pi comes from finger gaiting: over the whole episode the middle fingertip is the only dominant
     link that touches the lid, and the wrist's relative orientation turns less than 0.1 rad (its cap, 0.02 rad per
-    step, would give 6 rad in the episode)."""
+    step, would give 6 rad in the episode). The finger contact reward sees the touch."""
     env = make("TwistLid-v1")
     u = env.unwrapped
     solution = SOLUTIONS["TwistLid-v1"](env)
     env.reset(seed=0)
     solution.reset(env)
     start, touching, fingertip = None, set(), u.dominant.tip_links["mftip"].name
+    first_reward, reward_in_contact = None, []  # the finger contact reward: no tip near the lid, then one on it
     while True:
         _, _, terminated, truncated, info = env.step(solution.act(env))
-        touching |= {
+        in_contact = {
             link.name
             for link in u.dominant.robot.links
             if u.scene.get_pairwise_contact_forces(link, u.lid).norm(dim=-1)[0] > 0
         }
+        touching |= in_contact
+        first_reward = float(u.finger_reward()[0]) if first_reward is None else first_reward
+        reward_in_contact += [float(u.finger_reward()[0])] if in_contact else []
         P_f, base = u.jar.pose, u.dominant.base_link.pose
         q_rel = relative_pose(P_f.p, P_f.q, base.p, base.q)[1]
         start = q_rel if start is None and solution.phase[0] != 0 else start  # once aligned over the lid
@@ -155,6 +159,7 @@ def test_the_lid_is_turned_by_the_middle_fingertip_alone_not_the_wrist():
     assert info["success"][0] and info["lid_turned"][0] > 3 * torch.pi
     assert touching == {fingertip}
     assert se3.rotation_error(q_rel, start).norm() < 0.1
+    assert first_reward < 1e-3 and min(reward_in_contact) > 0.05  # seed 0: 3e-9, then 0.074-0.080
 
 
 def test_solve_records_successful_demonstrations_that_replay(tmp_path):

@@ -132,17 +132,16 @@ class TwistLidEnv(ArmBimanualEnv):
         )
 
     def finger_reward(self) -> torch.Tensor:
-        """The finger contact reward: mean over the dominant fingertips of exp(-d / 1 cm), d the tip's
-        distance to the lid (0 on or inside its cylinder); ~1 for a tip touching the lid."""
+        """The finger contact reward: mean over the dominant fingertips of exp(-d / 1 cm), d the distance of the
+        tip link's origin to the lid (0 on or inside its cylinder). That origin sits ~1 cm inside the fingertip, so
+        one tip on the lid gives 0.074-0.080 (the reference solution's middle fingertip, seed 0), none near it ~0."""
         lid = self.lid.pose
         inv_p, inv_q = se3.pose_inv(lid.p, lid.q)
-        rewards = []
-        for tip in self.dominant.tip_links.values():
-            local = inv_p + se3.quaternion_apply(inv_q, tip.pose.p)
-            radial = (local[:, :2].norm(dim=-1) - self.lid_radius).clamp_min(0)
-            axial = (local[:, 2].abs() - self.lid_half_height).clamp_min(0)
-            rewards.append(torch.exp(-torch.sqrt(radial**2 + axial**2) / 0.01))
-        return torch.stack(rewards).mean(0)
+        tips = torch.stack([tip.pose.p for tip in self.dominant.tip_links.values()], dim=1)  # (N, tips, 3)
+        local = inv_p.unsqueeze(1) + (se3.quaternion_to_matrix(inv_q).unsqueeze(1) @ tips.unsqueeze(-1)).squeeze(-1)
+        radial = (local[..., :2].norm(dim=-1) - self.lid_radius).clamp_min(0)
+        axial = (local[..., 2].abs() - self.lid_half_height).clamp_min(0)
+        return torch.exp(-torch.sqrt(radial**2 + axial**2) / 0.01).mean(-1)
 
     def hand_distance_reward(self, info):
         """R_finger_dist + 10 R_hand_dist_penalty, the penalty -max(0.1 - |x_f - x_d|, 0) for palms closer
