@@ -78,6 +78,10 @@ class Args:
     """adaptive learning rate: /1.5 when KL > 2x this, x1.5 when KL < this/2 (0 disables)"""
     gamma: float = 0.98
     """discount factor"""
+    bootstrap_success: bool = True
+    """a success that ends an episode is bootstrapped from its final state's value, as a time limit is (ManiSkill's
+    PPO bootstraps every end), so that succeeding never forfeits the shaped reward it would have kept earning; a
+    failure (e.g. a dropped object) stays a dead end. False: every termination is a dead end"""
     gae_lambda: float = 0.95
     """GAE's lambda"""
     minibatch_size: int = 8092
@@ -270,6 +274,13 @@ def compute_gae(rewards, values, terminated, ended, next_values, gamma: float, l
         last = delta + gamma * lam * (1.0 - ended[t]) * last
         advantages[t] = last
     return advantages, advantages + values
+
+
+def dead_ends(terminated: torch.Tensor, success: torch.Tensor, bootstrap_success: bool) -> torch.Tensor:
+    """The terminations with nothing to bootstrap (``--bootstrap-success``): failures, and successes unless they
+    bootstrap. Why: with a shaped reward that pays every step near the goal and a success that ends the episode, a
+    dead-end success is worth less than hovering short of it (Switch-v1 at gamma 0.98: measured in the README)."""
+    return terminated & ~success if bootstrap_success else terminated
 
 
 def adapt_learning_rate(lr: float, kl: float, desired_kl: float, low=1e-6, high=1e-2) -> float:
@@ -666,7 +677,8 @@ def _train(args: Args, envs: Envs, run_dir: Path, resume_state, batch_size: int,
                         # V of the next step's state, and the bootstrap: the episode's final state where one ended
                         value = agent.value(obs)
                         b_next_values[t] = torch.where(done, agent.value(final_obs), value) if done.any() else value
-                    b_rewards[t], b_terminated[t], b_ended[t] = reward, terminated.to(device).float(), done.float()
+                    dead_end = dead_ends(terminated, success, args.bootstrap_success).to(device)
+                    b_rewards[t], b_terminated[t], b_ended[t] = reward, dead_end.float(), done.float()
                     ep_return += reward
                     ep_length += 1
                     ep_success |= success.to(device)
@@ -680,7 +692,7 @@ def _train(args: Args, envs: Envs, run_dir: Path, resume_state, batch_size: int,
                         raise cli.Interrupted(stop.signum)
                 rollout_time = time.perf_counter() - start
                 torch.set_num_threads(update_threads)
-                # ---- GAE (time-limit truncations bootstrap from next_values; terminations do not)
+                # ---- GAE (time limits and successes bootstrap from next_values; dead ends do not)
                 advantages, returns = compute_gae(
                     b_rewards, b_values, b_terminated, b_ended, b_next_values, args.gamma, args.gae_lambda
                 )

@@ -38,6 +38,32 @@ def test_gae_matches_a_hand_computed_reference():
     assert torch.allclose(ret, expected + values)
 
 
+def test_only_failures_are_dead_ends_unless_successes_are_told_to_be():
+    terminated = torch.tensor([True, True, False, False])
+    success = torch.tensor([True, False, False, True])  # a success, a failure, running, a success at a time limit
+    assert ppo.dead_ends(terminated, success, bootstrap_success=True).tolist() == [False, True, False, False]
+    assert ppo.dead_ends(terminated, success, bootstrap_success=False).tolist() == [True, True, False, False]
+
+
+@pytest.mark.parametrize("bootstrap_success", [True, False])
+def test_the_trainer_bootstraps_successes_by_default(tmp_path, monkeypatch, bootstrap_success):
+    """The toy's episodes end only by success or time limit: by default nothing in a rollout is a dead end, and with
+    --no-bootstrap-success its successes are."""
+    seen = []
+
+    def gae(rewards, values, terminated, ended, *rest):
+        seen.append((terminated.sum().item(), ended.sum().item()))
+        return compute_gae(rewards, values, terminated, ended, *rest)
+
+    compute_gae = ppo.compute_gae
+    monkeypatch.setattr(ppo, "compute_gae", gae)
+    args = _toy_args(tmp_path, total_timesteps=128 * 2, env_kwargs={"success_radius": "1.0"})
+    ppo.train(replace(args, bootstrap_success=bootstrap_success))
+    dead_ends, ends = map(sum, zip(*seen))
+    assert ends > 0  # with a 1 m goal radius, random actions succeed often
+    assert (dead_ends == 0) if bootstrap_success else (dead_ends > 0), seen  # without: each success is one
+
+
 def test_a_fresh_run_never_overwrites_an_old_one(tmp_path):
     (tmp_path / "taken" / "checkpoints").mkdir(parents=True)
     (tmp_path / "taken" / "checkpoints" / "latest.pt").write_bytes(b"old run")

@@ -12,9 +12,10 @@ class PointReach(gym.Env):
     observation_space = gym.spaces.Box(-2.0, 2.0, (4,), np.float32)
     action_space = gym.spaces.Box(-1.0, 1.0, (2,), np.float32)
 
-    def __init__(self, nan_reward_after=None):
-        """``nan_reward_after``: from this many steps on the reward is NaN (a broken env, for the trainer's tests)."""
-        self.nan_reward_after, self.steps = nan_reward_after, 0
+    def __init__(self, nan_reward_after=None, success_radius=0.1):
+        """``nan_reward_after``: from this many steps on the reward is NaN (a broken env, for the trainer's tests).
+        ``success_radius``: how close to the goal is a success (which ends the episode)."""
+        self.nan_reward_after, self.success_radius, self.steps = nan_reward_after, float(success_radius), 0
 
     def reset(self, *, seed=None, options=None):
         super().reset(seed=seed)
@@ -25,7 +26,7 @@ class PointReach(gym.Env):
     def step(self, action):
         self.pos = np.clip(self.pos + 0.1 * np.clip(action, -1, 1), -2, 2)
         distance = float(np.linalg.norm(self.pos - self.goal))
-        success = distance < 0.1
+        success = distance < self.success_radius
         self.steps += 1
         reward = -distance + 5.0 * success
         if self.nan_reward_after is not None and self.steps > self.nan_reward_after:
