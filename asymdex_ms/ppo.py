@@ -578,12 +578,13 @@ def _train(args: Args, envs: Envs, run_dir: Path, resume_state, batch_size: int,
     os.replace(tmp, run_dir / "config.json")
     num_envs, device = args.num_envs, envs.device
     # CPU runs: the learner's per-step forward passes are small and share the cores with the env workers, so they
-    # run on one thread; during the update the workers wait, and the learner takes every core. Set before the
-    # agent is made: its initialization's rounding depends on the thread count, and a run must not depend on the
-    # caller's.
+    # run on one thread; during the update the workers wait, and the learner takes the cores they leave free: one
+    # per env worker, not every core, since other runs (a grid's trials, a second training) may hold the rest, and
+    # a thread pool on busy cores stalls (README, "Speed"). Set before the agent is made: its initialization's
+    # rounding depends on the thread count, and a run must not depend on the caller's.
     caller_threads = torch.get_num_threads()
     cpu = args.sim_backend == "cpu"
-    rollout_threads, update_threads = (1, os.cpu_count() or 1) if cpu else (caller_threads,) * 2
+    rollout_threads, update_threads = (1, min(os.cpu_count() or 1, num_envs)) if cpu else (caller_threads,) * 2
     torch.set_num_threads(update_threads)
     agent = Agent(envs.obs_dim, envs.act_dim, args).to(device)
     optimizer = torch.optim.Adam(agent.parameters(), lr=args.learning_rate, eps=1e-5)

@@ -64,6 +64,16 @@ def test_the_trainer_bootstraps_successes_by_default(tmp_path, monkeypatch, boot
     assert (dead_ends == 0) if bootstrap_success else (dead_ends > 0), seen  # without: each success is one
 
 
+def test_a_cpu_update_takes_one_thread_per_env_worker_not_every_core(tmp_path, monkeypatch):
+    """Other runs may hold the other cores (a grid's trials, a second training), and a thread pool on busy cores
+    stalls: the update takes only the cores its workers hand back while they wait."""
+    monkeypatch.setattr(ppo.os, "cpu_count", lambda: 8)
+    counts, set_threads = [], torch.set_num_threads
+    monkeypatch.setattr(torch, "set_num_threads", lambda n: (counts.append(n), set_threads(n)))
+    ppo.train(_toy_args(tmp_path, total_timesteps=128 * 2))
+    assert set(counts[:-1]) == {1, 2}, counts  # rollout on 1, update on 2 (the toy's 2 workers); last: the caller's
+
+
 def test_a_fresh_run_never_overwrites_an_old_one(tmp_path):
     (tmp_path / "taken" / "checkpoints").mkdir(parents=True)
     (tmp_path / "taken" / "checkpoints" / "latest.pt").write_bytes(b"old run")
