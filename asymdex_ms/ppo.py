@@ -263,9 +263,9 @@ class Agent(nn.Module):
 def compute_gae(rewards, values, terminated, ended, next_values, gamma: float, lam: float):
     """Advantages and returns over a rollout (time first).
 
-    ``next_values[t]`` is V of the state after step t: for an episode cut by the time limit, its
-    final state. ``terminated[t]``: a true end, nothing to bootstrap. ``ended[t]``: the episode
-    ended either way, so the lambda-trace does not run into the next episode.
+    ``next_values[t]`` is V of the state after step t: for an episode that ended there, its final
+    state. ``terminated[t]``: a dead end, nothing to bootstrap (``dead_ends``). ``ended[t]``: the
+    episode ended either way, so the lambda-trace does not run into the next episode.
     """
     advantages = torch.zeros_like(rewards)
     last = torch.zeros_like(rewards[0])
@@ -279,7 +279,8 @@ def compute_gae(rewards, values, terminated, ended, next_values, gamma: float, l
 def dead_ends(terminated: torch.Tensor, success: torch.Tensor, bootstrap_success: bool) -> torch.Tensor:
     """The terminations with nothing to bootstrap (``--bootstrap-success``): failures, and successes unless they
     bootstrap. Why: with a shaped reward that pays every step near the goal and a success that ends the episode, a
-    dead-end success is worth less than hovering short of it (Switch-v1 at gamma 0.98: measured in the README)."""
+    dead-end success is worth less than hovering short of it (Switch-v1 at gamma 0.98: measured in the README). A
+    step that is both (a task's success and failure at once: rare) counts as a success."""
     return terminated & ~success if bootstrap_success else terminated
 
 
@@ -377,8 +378,14 @@ def evaluate_during_training(args: Args, agent: Agent, run_dir: Path, update: in
 
 # ---------------------------------------------------------------------------------------- run dir
 def _saved_args(config: dict) -> dict:
-    """A config.json / checkpoint config back into Args fields (JSON turns tuples into lists)."""
-    return {**config, "actor_hidden": tuple(config["actor_hidden"]), "critic_hidden": tuple(config["critic_hidden"])}
+    """A config.json / checkpoint config back into Args fields (JSON turns tuples into lists). A run saved before
+    ``--bootstrap-success`` existed treated successes as dead ends, and continues so."""
+    return {
+        "bootstrap_success": False,
+        **config,
+        "actor_hidden": tuple(config["actor_hidden"]),
+        "critic_hidden": tuple(config["critic_hidden"]),
+    }
 
 
 def _read_config(run_dir: Path) -> Args:

@@ -1,8 +1,8 @@
 """Batched envs for the trainer: ManiSkill's GPU sim in this process, or one CPU env per worker process.
 
 ``Envs`` gives both one torch interface. ``step`` auto-resets finished envs and also returns each
-finished episode's final observation (to bootstrap episodes cut by the time limit) and whether it
-succeeded. ``get_state`` / ``set_state`` capture everything an env needs to continue exactly as
+finished episode's final observation (to bootstrap episodes that end by the time limit or by success) and
+whether it succeeded. ``get_state`` / ``set_state`` capture everything an env needs to continue exactly as
 before -- its simulation state, its RNGs and its step counters. What that guarantees: a restored env shows the
 same observation, ends its episode at the same step and starts every later episode in the same state as the
 original; within the episode the continuation drifts slightly, since PhysX warm-starts contacts from a cache
@@ -139,7 +139,7 @@ class Envs:
     """A batch of envs with one torch interface for the GPU sim and CPU worker processes.
 
     ``step`` auto-resets finished envs and also returns the final observation of each finished
-    episode (for bootstrapping truncated episodes) and whether it was a success.
+    episode (for bootstrapping episodes that end by the time limit or by success) and whether it was a success.
     """
 
     def __init__(self, env_id: str, kwargs: dict, num_envs: int, gpu: bool, seed: int = 0):

@@ -7,7 +7,7 @@ import signal
 import subprocess
 import sys
 import time
-from dataclasses import replace
+from dataclasses import asdict, replace
 from pathlib import Path
 
 import numpy as np
@@ -64,14 +64,22 @@ def test_the_trainer_bootstraps_successes_by_default(tmp_path, monkeypatch, boot
     assert (dead_ends == 0) if bootstrap_success else (dead_ends > 0), seen  # without: each success is one
 
 
-def test_a_cpu_update_takes_one_thread_per_env_worker_not_every_core(tmp_path, monkeypatch):
+@pytest.mark.parametrize("cores, threads", [(8, {1, 2}), (1, {1})])
+def test_a_cpu_update_takes_one_thread_per_env_worker_not_every_core(tmp_path, monkeypatch, cores, threads):
     """Other runs may hold the other cores (a grid's trials, a second training), and a thread pool on busy cores
-    stalls: the update takes only the cores its workers hand back while they wait."""
-    monkeypatch.setattr(ppo.os, "cpu_count", lambda: 8)
+    stalls: the update takes only the cores its workers hand back while they wait, and never more than there are."""
+    monkeypatch.setattr(ppo.os, "cpu_count", lambda: cores)
     counts, set_threads = [], torch.set_num_threads
     monkeypatch.setattr(torch, "set_num_threads", lambda n: (counts.append(n), set_threads(n)))
     ppo.train(_toy_args(tmp_path, total_timesteps=128 * 2))
-    assert set(counts[:-1]) == {1, 2}, counts  # rollout on 1, update on 2 (the toy's 2 workers); last: the caller's
+    assert set(counts[:-1]) == threads, counts  # rollout on 1, update on min(cores, 2 workers); last: the caller's
+
+
+def test_a_run_saved_before_bootstrap_success_existed_keeps_dead_end_successes():
+    config = json.loads(json.dumps(asdict(ppo.Args())))
+    del config["bootstrap_success"]
+    assert ppo.Args(**ppo._saved_args(config)).bootstrap_success is False
+    assert ppo.Args(**ppo._saved_args({**config, "bootstrap_success": True})).bootstrap_success is True
 
 
 def test_a_fresh_run_never_overwrites_an_old_one(tmp_path):
