@@ -4,6 +4,7 @@ import sapien
 import torch
 
 from asymdex_ms.envs import se3
+from asymdex_ms.envs.relative_control import relative_pose
 
 
 def _clear_the_hands(u):
@@ -78,21 +79,49 @@ def test_bottle_cap_comes_off_only_when_pulled(env_factory):
         assert not info["success"] and not info["cap_held"]
 
 
+def _press_rocker(u, force: float):
+    """A push of ``force`` N on the rocker's raised (+x) end, into the housing (-z), for one physics substep."""
+    pose = u.button.pose
+    end = pose.p + se3.quaternion_apply(pose.q, torch.tensor([[u.rocker_half_size[0], 0.0, 0.0]]))
+    inward = se3.quaternion_apply(u.switch.pose.q, torch.tensor([[0.0, 0.0, -1.0]]))
+    u.button._objs[0].add_force_at_point((force * inward)[0].numpy(), end[0].numpy())
+
+
 def test_switch_button_turns_only_when_pressed(env_factory):
     """Pressed on its raised end, the rocker stays below the detent's torque and turns past the
     success angle above it."""
     env = env_factory("Switch-v1")
     u = env.unwrapped
     for push, turns in ((0.2, False), (2.0, True)):
-
-        def press(force=push):
-            pose = u.button.pose  # the raised (+x) end of the rocker, pushed into the housing (-z)
-            end = pose.p + se3.quaternion_apply(pose.q, torch.tensor([[u.rocker_half_size[0], 0.0, 0.0]]))
-            inward = se3.quaternion_apply(u.switch.pose.q, torch.tensor([[0.0, 0.0, -1.0]]))
-            u.button._objs[0].add_force_at_point((force * inward)[0].numpy(), end[0].numpy())
-
-        info = _hold_still_then_push(env, press)
+        info = _hold_still_then_push(env, lambda force=push: _press_rocker(u, force))
         assert bool(info["success"]) == turns, (push, info["button_angle"])
+
+
+def test_switch_grasp_holds_a_press_far_above_the_detent(env_factory):
+    """The facilitating grasp keeps the switch within 1 cm of its place in the hand under a 16 N press on the rocker
+    for 1 s, 29x the 0.55 N that turns it (measured: 0.4 cm at 16 N, 0.8 cm at 32 N), so a press drops the switch
+    only when it is far harder than the task needs."""
+    env = env_factory("Switch-v1")
+    u = env.unwrapped
+    zero = torch.zeros(env.action_space.shape)
+    env.reset(seed=0)
+    for _ in range(30):
+        env.step(zero)
+
+    def in_hand():
+        base = u.facilitating.base_link.pose
+        return relative_pose(base.p, base.q, u.switch.pose.p, u.switch.pose.q)[0][0]
+
+    start, worst = in_hand(), 0.0
+    u._before_simulation_step = lambda: _press_rocker(u, 16.0)
+    try:
+        for _ in range(60):
+            env.step(zero)
+            worst = max(worst, (in_hand() - start).norm().item())
+    finally:
+        del u._before_simulation_step
+    assert u.button_joint.qpos[0] > u.success_angle  # the press reached the rocker
+    assert worst < 0.01, worst
 
 
 def test_block_in_cup_cup_stands_upright_in_the_hand(env_factory):

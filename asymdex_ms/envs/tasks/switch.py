@@ -52,7 +52,10 @@ class SwitchEnv(BimanualEnv):
     Solvable as it stands: the reference solution (``asymdex_ms/solutions/switch.py``: the palm turned to the end face,
     the index bent, its fingertip pressing the rocker's raised end) succeeds on 56/60 seeds (0-59; 60/60 before the
     control path's closed forms), in 52 steps on average over seeds 0-19, with only the index's distal phalanx on
-    the button and the switch within 8 mm of its grasp place.
+    the button and the switch within 8 mm of its grasp place. The start grasp holds a press on the rocker's end far
+    above the 0.55 N that turns it: held 1 s, 16 N moves the switch 0.4 cm in the hand and 32 N 0.8 cm (seeds 0, 1).
+    A learned policy that drops the switch pushes harder than that: 32-137 N on it, or its hand strikes the
+    facilitating hand (README, "Learning check, Switch-v1").
     """
 
     housing_radius, housing_half_length = BOTTLE_RADIUS, BOTTLE_HALF_LENGTH
