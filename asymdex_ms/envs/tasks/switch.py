@@ -54,8 +54,8 @@ class SwitchEnv(BimanualEnv):
     control path's closed forms), in 52 steps on average over seeds 0-19, with only the index's distal phalanx on
     the button and the switch within 8 mm of its grasp place. The start grasp holds a press on the rocker's end far
     above the 0.55 N that turns it: held 1 s, 16 N moves the switch 0.4 cm in the hand and 32 N 0.8 cm (seeds 0, 1).
-    A learned policy that drops the switch pushes harder than that: 32-137 N on it, or its hand strikes the
-    facilitating hand (README, "Learning check, Switch-v1").
+    Learned policies that drop it push harder: in 9 drops of the seed-2 asymdex policy (README, "Learning check,
+    Switch-v1") the dominant hand pushed the switch with 32-137 N or struck the facilitating hand.
     """
 
     housing_radius, housing_half_length = BOTTLE_RADIUS, BOTTLE_HALF_LENGTH
