@@ -41,9 +41,10 @@ def test_stack_cups_nest(env_factory):
         assert torch.allclose(u.compute_normalized_dense_reward(None, zero, info), reward / 11)
 
 
-def _hold_still_then_push(env, push) -> dict:
+def _hold_still_then_push(env, push, steps: int = 30, stop_at_success: bool = True) -> dict:
     """Reset, hold the object still for 0.5 s (its joint must stay seated), then call ``push``
-    before every physics substep for up to 0.5 s, stopping at success as an episode would."""
+    before every physics substep for ``steps`` control steps, stopping at success as an episode would
+    unless told not to."""
     u = env.unwrapped
     zero = torch.zeros(env.action_space.shape)
     env.reset(seed=0)
@@ -52,10 +53,10 @@ def _hold_still_then_push(env, push) -> dict:
     assert u.facilitating_object.articulation.qpos.abs().max() < 1e-3
     u._before_simulation_step = push
     try:
-        for _ in range(30):
+        for _ in range(steps):
             env.step(zero)
             info = u.evaluate()
-            if info["success"]:
+            if info["success"] and stop_at_success:
                 break
     finally:
         del u._before_simulation_step
@@ -103,25 +104,17 @@ def test_switch_grasp_holds_a_press_far_above_the_detent(env_factory):
     only when it is far harder than the task needs."""
     env = env_factory("Switch-v1")
     u = env.unwrapped
-    zero = torch.zeros(env.action_space.shape)
-    env.reset(seed=0)
-    for _ in range(30):
-        env.step(zero)
+    held = []  # the switch's position in the facilitating hand's base frame, at every pushed substep
 
-    def in_hand():
+    def press_and_record():
         base = u.facilitating.base_link.pose
-        return relative_pose(base.p, base.q, u.switch.pose.p, u.switch.pose.q)[0][0]
+        held.append(relative_pose(base.p, base.q, u.switch.pose.p, u.switch.pose.q)[0][0])
+        _press_rocker(u, 16.0)
 
-    start, worst = in_hand(), 0.0
-    u._before_simulation_step = lambda: _press_rocker(u, 16.0)
-    try:
-        for _ in range(60):
-            env.step(zero)
-            worst = max(worst, (in_hand() - start).norm().item())
-    finally:
-        del u._before_simulation_step
-    assert u.button_joint.qpos[0] > u.success_angle  # the press reached the rocker
-    assert worst < 0.01, worst
+    info = _hold_still_then_push(env, press_and_record, steps=60, stop_at_success=False)
+    assert info["success"]  # the press reached the rocker
+    drift = (torch.stack(held) - held[0]).norm(dim=-1).max().item()
+    assert drift < 0.01, drift
 
 
 def test_block_in_cup_cup_stands_upright_in_the_hand(env_factory):
