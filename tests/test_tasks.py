@@ -98,6 +98,21 @@ def test_switch_button_turns_only_when_pressed(env_factory):
         assert bool(info["success"]) == turns, (push, info["button_angle"])
 
 
+def test_switch_press_counts_only_while_the_facilitating_hand_holds_the_switch(env_factory):
+    """The rocker pressed over on a switch that slides out of the opened facilitating hand is no success: the sym
+    policies' "successes" of the Switch-v1 learning check were mostly such presses (README)."""
+    env = env_factory("Switch-v1")
+    u = env.unwrapped
+
+    def open_the_hand_and_press():
+        u._finger_target["facilitating"][:] = 0.0  # the open hand
+        _press_rocker(u, 2.0)
+
+    info = _hold_still_then_push(env, open_the_hand_and_press, steps=10, stop_at_success=False)
+    assert info["button_angle"] >= u.success_angle and info["switch_slip"] >= u.held_slip, info
+    assert not info["success"]
+
+
 def test_switch_grasp_holds_a_press_far_above_the_detent(env_factory):
     """The facilitating grasp keeps the switch within 1 cm of its place in the hand under a 16 N press on the rocker
     for 1 s, 29x the 0.55 N that turns it (measured: 0.4 cm at 16 N, 0.8 cm at 32 N), so a press drops the switch

@@ -738,6 +738,11 @@ class BimanualEnv(BaseEnv):
         self.action_space = gym.vector.utils.batch_space(self.single_action_space, self.num_envs)
 
     # ------------------------------------------------------------------ helpers for tasks
+    def slip(self, role: str) -> torch.Tensor:
+        """(N,) how far (m) a role's object has moved in its hand from the place its start grasp holds it."""
+        place = torch.tensor(self.grasps[role].object_in_base[:3], device=self.device)
+        return torch.linalg.norm(self.object_in_hand(role)[:, :3] - place, dim=-1)
+
     def held_object_fell(self) -> torch.Tensor:
         return (self.dominant_object.pose.p[:, 2] < self.fall_height) | (
             self.facilitating_object.pose.p[:, 2] < self.fall_height

@@ -38,7 +38,8 @@ class SwitchEnv(BimanualEnv):
     - the switch starts in the facilitating hand's grasp (held by contact and friction only)
 
     **Success Conditions:**
-    - the button is rotated 0.3585 rad (of its 0 to 0.5585 rad range).
+    - the button is rotated 0.3585 rad (of its 0 to 0.5585 rad range),
+    - while the switch is held: within ``held_slip`` = 2 cm of its place in the facilitating hand's grasp.
 
     **Failure:** the switch falls to the ground (episodes also end at the time limit: 125 control
     steps, ~2.1 s at 60 Hz).
@@ -49,13 +50,19 @@ class SwitchEnv(BimanualEnv):
     The rocker is momentary: a detent (``building.seat_with_detent``) holds it at 0 up to
     ``button_hold_torque`` = 0.01 N m (a 0.55 N push at its end) and returns it when let go.
 
+    Why the switch must be held: with the button angle alone, the sym policies of the learning check (README) scored
+    by pressing the rocker of a switch their facilitating fingers had let go: at the button's turn their switch
+    was a median 3.7 and 4.1 cm out of its grasp place (seeds 1, 2; within 2 cm in 6 of 25 and 1 of 16
+    successes), asymdex's 0.7 cm (15 of 16 within 2 cm). That is not the paper's task, a switch held by one hand and
+    pressed by the other.
+
     Solvable as it stands: the reference solution (``asymdex_ms/solutions/switch.py``: the palm turned to the end face,
-    the index bent, its fingertip pressing the rocker's raised end) succeeds on 56/60 seeds (0-59; 60/60 before the
-    control path's closed forms), in 52 steps on average over seeds 0-19, with only the index's distal phalanx on
-    the button and the switch within 8 mm of its grasp place. The start grasp holds a press on the rocker's end far
-    above the 0.55 N that turns it: held 1 s, 16 N moves the switch 0.4 cm in the hand and 32 N 0.8 cm (seeds 0, 1).
-    Learned policies that drop it push harder: in 9 drops of the seed-2 asymdex policy (README, "Learning check,
-    Switch-v1") the dominant hand pushed the switch with 32-137 N or struck the facilitating hand.
+    the index bent, its fingertip pressing the rocker's raised end) succeeds on 58/60 seeds (0-59) and on 20/20 of
+    seeds 0-19 in 51.9 steps on average (as before the held condition), with only the index's distal phalanx on
+    the button and the switch within 8 mm of its grasp place. The start grasp holds a press on the rocker's end
+    far above the 0.55 N that turns it: held 1 s, 16 N moves the switch 0.4 cm in the hand and 32 N 0.8 cm
+    (seeds 0, 1). Learned policies that drop it push harder: in 9 drops of the seed-2 asymdex policy (README,
+    "Learning check, Switch-v1") the dominant hand pushed the switch with 32-137 N or struck the facilitating hand.
     """
 
     housing_radius, housing_half_length = BOTTLE_RADIUS, BOTTLE_HALF_LENGTH
@@ -63,6 +70,7 @@ class SwitchEnv(BimanualEnv):
     pivot_height = 0.006  # pivot above the end face, so the tilted rocker clears it
     button_range = 0.5585
     success_angle = 0.3585
+    held_slip = 0.02  # the switch must be within 2 cm of its grasp place when the button counts
     button_hold_torque = 0.01
     progress_bound = 2 * button_range
     object_density = 150.0  # a light plastic housing (58 g)
@@ -107,8 +115,9 @@ class SwitchEnv(BimanualEnv):
         self.dominant_object, self.facilitating_object = self.button, self.switch
 
     def evaluate(self):
-        angle = self.button_joint.qpos
-        return dict(success=angle >= self.success_angle, fail=self.held_object_fell(), button_angle=angle)
+        angle, slip = self.button_joint.qpos, self.slip("facilitating")
+        success = (angle >= self.success_angle) & (slip < self.held_slip)
+        return dict(success=success, fail=self.held_object_fell(), button_angle=angle, switch_slip=slip)
 
     def hand_distance_reward(self, info):
         # "the button's position": the end of the rocker that must be pressed (its origin is the pivot)
