@@ -53,8 +53,8 @@ class SwitchEnv(BimanualEnv):
     Why the switch must be held: with the button angle alone, the sym policies of the learning check (README) scored
     by pressing the rocker of a switch their facilitating fingers had let go: at the button's turn their switch
     was a median 3.7 and 4.1 cm out of its grasp place (seeds 1, 2; within 2 cm in 6 of 25 and 1 of 16
-    successes), asymdex's 0.7 cm (15 of 16 within 2 cm). That is not the paper's task, a switch held by one hand and
-    pressed by the other.
+    successes), asymdex's 0.7 and 1.5 cm (15 of 16 and 14 of 21). That is not the paper's task, a switch held by
+    one hand and pressed by the other.
 
     Solvable as it stands: the reference solution (``asymdex_ms/solutions/switch.py``: the palm turned to the end face,
     the index bent, its fingertip pressing the rocker's raised end) succeeds on 58/60 seeds (0-59) and on 20/20 of
