@@ -72,12 +72,11 @@ def test_the_small_cup_is_nested_and_the_big_one_stays_in_its_grasp():
     env, info = _solved("Stack-v1", seed=0)
     u = env.unwrapped
     small = se3.quaternion_apply(se3.quaternion_invert(u.cup_f.pose.q), u.cup_d.pose.p - u.cup_f.pose.p)[0]
-    base = u.facilitating.base_link.pose
-    held = relative_pose(base.p, base.q, u.cup_f.pose.p, u.cup_f.pose.q)[0][0]
+    slip = u.slip("facilitating")[0]
     env.close()
     assert info["success"][0]
     assert small[:2].norm() < 0.005 and small[2] < 0.02  # on the axis, down at the bottom
-    assert (held - torch.tensor(u.grasps["facilitating"].object_in_base[:3])).norm() < 0.01
+    assert slip < 0.01
 
 
 def test_the_beans_are_poured_and_a_dip_does_not_count(monkeypatch):
@@ -121,12 +120,11 @@ def test_the_index_fingertip_presses_the_rocker_and_the_switch_stays_in_its_gras
         link.name: u.scene.get_pairwise_contact_forces(link, u.button).norm(dim=-1)[0]
         for link in u.dominant.robot.links
     }
-    base = u.facilitating.base_link.pose
-    held = relative_pose(base.p, base.q, u.switch.pose.p, u.switch.pose.q)[0][0]
+    slip = u.slip("facilitating")[0]
     env.close()
     assert info["success"][0]
     assert {name for name, force in on_button.items() if force > 0} == {"ffdistal"}
-    assert (held - torch.tensor(u.grasps["facilitating"].object_in_base[:3])).norm() < 0.01
+    assert slip < 0.01
 
 
 def test_the_lid_is_turned_by_the_middle_fingertip_alone_not_the_wrist():

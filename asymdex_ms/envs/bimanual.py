@@ -227,6 +227,8 @@ class BimanualEnv(BaseEnv):
         self.ground = build_ground(self.scene)
         self._allocate_targets()
         self.grasps = load_grasps(self.grasp_name, self.grasp_seeds, self.open_qpos, self.grasp_command)
+        # where each start grasp holds its object in the hand base frame, for ``slip``
+        self._grasp_place = {r: torch.tensor(g.object_in_base[:3], device=self.device) for r, g in self.grasps.items()}
         self._start.load()
         self._load_objects(options)
         if self.randomize_friction:  # before the GPU sim is set up, which fixes each shape's material
@@ -740,8 +742,7 @@ class BimanualEnv(BaseEnv):
     # ------------------------------------------------------------------ helpers for tasks
     def slip(self, role: str) -> torch.Tensor:
         """(N,) how far (m) a role's object has moved in its hand from the place its start grasp holds it."""
-        place = torch.tensor(self.grasps[role].object_in_base[:3], device=self.device)
-        return torch.linalg.norm(self.object_in_hand(role)[:, :3] - place, dim=-1)
+        return torch.linalg.norm(self.object_in_hand(role)[:, :3] - self._grasp_place[role], dim=-1)
 
     def held_object_fell(self) -> torch.Tensor:
         return (self.dominant_object.pose.p[:, 2] < self.fall_height) | (
