@@ -105,7 +105,7 @@ def test_grid_user_errors_are_one_line(capsys, argv, message):
 def test_a_config_file_sets_the_grid_and_flags_given_override_it():
     argv = ["table1", "--config", "baselines/experiments/table1_cpu.json", "--seeds", "1"]
     args = experiments.with_config(experiments.Args(grid="table1", config=argv[2], seeds=1), argv)
-    assert (args.seeds, args.spaces, args.total_timesteps, args.num_steps) == (1, ["sym", "asymdex"], 12288, 128)
+    assert (args.seeds, args.spaces, args.total_timesteps, args.num_steps) == (1, ["sym", "asymdex"], 32768, 128)
     assert len(experiments.check(args)) == 4 * 2 * 1  # Table 1's four tasks
 
 
