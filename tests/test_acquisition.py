@@ -168,11 +168,12 @@ def test_tabletop_state_round_trip(env_factory):
         env.step(hold)
     assert torch.equal(u.acquisition.grasp_firm(), after[1])
     # joint positions and the object's pose in the hand: PhysX does not save its contact caches, so 14 steps
-    # of a grasp later they differ by up to ~7 mrad and 0.2 mm (velocities by more); a lost lift step or path
-    # would move the base by centimetres
+    # of a grasp later they differ (velocities by more), by how much depends on the CPU: up to 7 mrad and 0.2 mm
+    # on one machine here, 10.3 mrad and 4.9e-3 on another (AMD EPYC). A lift path restored 10% short moves
+    # them by 50 mrad and 1.6 (a lift step not restored fails the buffer check above).
     n = len(u.facilitating.hand_joint_names)
     obs = u.get_obs()
-    assert torch.allclose(obs[:, :n], after[0][:, :n], atol=1e-2)
+    assert torch.allclose(obs[:, :n], after[0][:, :n], atol=2e-2)
     assert torch.allclose(obs[:, 2 * n :], after[0][:, 2 * n :], atol=1e-2)
 
 
