@@ -135,6 +135,17 @@ class _CPUEnv(gym.Wrapper):
         return getattr(self.env.unwrapped, name, None)
 
 
+def _worker_start_method() -> str:
+    """How CPU env workers start. "forkserver" where the platform has one: a server process imports the package
+    once, and each worker is forked from it, ready in ~0.1 s instead of a fresh ~6 s import of torch and ManiSkill
+    (measured here: 2 BlockInCup-v1 workers built and reset in 2.3 s vs 8.9 s with "spawn"). Never a fork of the
+    trainer itself: a child would inherit its SAPIEN/Vulkan state and can hang."""
+    if "forkserver" not in multiprocessing.get_all_start_methods():
+        return "spawn"
+    multiprocessing.set_forkserver_preload(["asymdex_ms", "asymdex_ms.vec_env"])  # once the server runs: no effect
+    return "forkserver"
+
+
 class Envs:
     """A batch of envs with one torch interface for the GPU sim and CPU worker processes.
 
@@ -154,9 +165,8 @@ class Envs:
             if is_maniskill(env_id):
                 kwargs = dict(kwargs, sim_backend="cpu")
             fns = [functools.partial(_CPUEnv, env_id, kwargs, seed, i) for i in range(num_envs)]
-            # "spawn": a forked child would inherit the parent's SAPIEN/Vulkan state and can hang.
             self.envs = gym.vector.AsyncVectorEnv(
-                fns, context="spawn", autoreset_mode=gym.vector.AutoresetMode.SAME_STEP
+                fns, context=_worker_start_method(), autoreset_mode=gym.vector.AutoresetMode.SAME_STEP
             )
             self.device = torch.device("cpu")
         self.num_envs = num_envs
