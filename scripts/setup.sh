@@ -110,9 +110,11 @@ say "building assets (python -m asymdex_ms.assets)"
 
 # --- 6. tests ------------------------------------------------------------------------
 if [ "$RUN_TESTS" = 1 ]; then
-    say "running the tests"
+    # most tests keep one core busy: one pytest worker per core, at most 4 (each holds its own envs and Ray)
+    workers=$(nproc); [ "$workers" -gt 4 ] && workers=4
+    say "running the tests ($workers pytest workers)"
     rc=0
-    "$PY" -m pytest -q || rc=$?
+    "$PY" -m pytest -q -n "$workers" || rc=$?
     case "$rc" in
         0) say "tests passed" ;;
         5) die "pytest collected no tests: that counts as a failure" ;;

@@ -1,5 +1,6 @@
 import gymnasium as gym
 import pytest
+import sapien
 from mani_skill.utils.registration import REGISTERED_ENVS
 
 import asymdex_ms  # noqa: F401  (registers the envs)
@@ -17,22 +18,45 @@ TABLE_TASKS = [(env_id, tuple(cls.table_starts)) for env_id, cls in _TASKS.items
 NO_RANDOMIZATION = dict(observation_noise=False, action_noise=False, randomize_friction=False)
 
 
+@pytest.fixture(scope="session", autouse=True)
+def renderer():
+    """One SAPIEN renderer for the whole session. SAPIEN makes it on the first render (~7 s here) and frees it with
+    the last object that uses it, so without this, every test that renders after the envs before it were closed
+    would pay for a new one."""
+    from mani_skill.envs.utils.system.backend import parse_sim_and_render_backend
+    from mani_skill.render.utils import can_render
+
+    device = parse_sim_and_render_backend("physx_cpu", "gpu").render_device
+    yield sapien.render.RenderSystem(device) if device is not None and can_render(device) else None
+
+
 def make(env_id="BlockInCup-v1", **kwargs):
     kwargs.setdefault("num_envs", 1)
     kwargs.setdefault("sim_backend", "cpu")
     return gym.make(env_id, **kwargs)
 
 
-@pytest.fixture(scope="module")
-def env_factory():
-    """Make envs and close them when the module's tests are done."""
+def _closing_factory():
+    """A ``make`` that closes every env it made when the generator is closed."""
     made = []
 
     def factory(env_id="BlockInCup-v1", **kwargs):
-        env = make(env_id, **kwargs)
-        made.append(env)
-        return env
+        made.append(make(env_id, **kwargs))
+        return made[-1]
 
     yield factory
     for env in made:
         env.close()
+
+
+@pytest.fixture
+def env_factory():
+    """Make envs and close them when the test is done (ManiSkill's close runs a full garbage collection, which
+    gets slower with every env still open: closing a module's ~100 envs at its end took 38 s)."""
+    yield from _closing_factory()
+
+
+@pytest.fixture(scope="module")
+def module_env_factory():
+    """The same for a module's fixture that keeps an env for all its tests."""
+    yield from _closing_factory()

@@ -11,8 +11,8 @@ from asymdex_ms.envs.randomization import FRICTION_RANGE, OBSERVATION_NOISE
 
 
 @pytest.fixture(scope="module")
-def arm_env(env_factory):
-    env = env_factory("BlockInCupArm-v1", space="sym", **NO_RANDOMIZATION)
+def arm_env(module_env_factory):
+    env = module_env_factory("BlockInCupArm-v1", space="sym", **NO_RANDOMIZATION)
     env.reset(seed=0)
     return env
 

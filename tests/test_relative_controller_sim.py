@@ -38,8 +38,8 @@ def _run(env_factory, alpha, command, hold_steps=20, settle_steps=40):
 
 
 @pytest.fixture(scope="module")
-def runs(env_factory):
-    return {alpha: _run(env_factory, alpha, COMMAND) for alpha in (0.0, 0.5, 1.0)}
+def runs(module_env_factory):
+    return {alpha: _run(module_env_factory, alpha, COMMAND) for alpha in (0.0, 0.5, 1.0)}
 
 
 def test_alpha_one_keeps_the_facilitating_hand_still(runs):
