@@ -123,6 +123,21 @@ def test_a_tiny_table2_trains_each_method_s_stages_and_evaluates_the_pipeline(tm
     assert (out / "table2.md").read_text().splitlines()[0] == "| task | Monolithic | AsymDex |"
 
 
+def test_the_table_bolds_each_row_s_best_ties_alike_and_no_row_of_zeros(tmp_path):
+    rates = {"BottleCap-v1": (0.1, 0.3), "Switch-v1": (0.2, 0.2), "Stack-v1": (0.0, 0.0)}
+    results = {
+        experiments.Trial(task, space, 1).name: {"evaluation": {"success_rate": rate}}
+        for task, pair in rates.items()
+        for space, rate in zip(("sym", "asymdex"), pair)
+    }
+    table = experiments.write_table("table1", list(rates), ["sym", "asymdex"], 1, results, tmp_path)
+    assert table.read_text().splitlines()[2:] == [
+        "| BottleCap-v1 | 10.0 ± 0.0 | **30.0 ± 0.0** |",
+        "| Switch-v1 | **20.0 ± 0.0** | **20.0 ± 0.0** |",
+        "| Stack-v1 | 0.0 ± 0.0 | 0.0 ± 0.0 |",
+    ]
+
+
 def test_progress_shows_each_running_trial_and_a_two_stage_trial_s_stage(capsys):
     trials = [experiments.Trial(TASK, m, 1) for m in ("monolithic", "asymdex")] + [experiments.Trial(TASK, "sym", 2)]
     reports = {trials[1].name: dict(global_step=96, success_once=0.25, stage="grasp_facilitating")}
