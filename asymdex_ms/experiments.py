@@ -352,7 +352,7 @@ def _show(trials, results, failed, reports):
 
 def write_table(grid: str, tasks: list, spaces: list, seeds: int, results: dict, out: Path) -> Path:
     """<grid>.md and <grid>.csv: rows tasks, columns spaces (or methods), the success rate's mean +- std over
-    seeds (%), each row's best in bold."""
+    seeds (%), each row's best in bold (ties alike, none in a row that shows only zeros)."""
     names = [column_name(grid, s) for s in spaces]
     lines = ["| task | " + " | ".join(names) + " |", "|---" * (len(spaces) + 1) + "|"]
     rows, missing = [f"task,{'method' if grid == 'table2' else 'space'},mean,std,seeds,success_rates"], []
@@ -370,7 +370,7 @@ def write_table(grid: str, tasks: list, spaces: list, seeds: int, results: dict,
                 cells[space] = (float(np.mean(rates)), float(np.std(rates)), rates)
                 mean, std = cells[space][:2]
                 rows.append(f"{task},{space},{mean:.1f},{std:.1f},{len(rates)}," + ";".join(f"{r:.1f}" for r in rates))
-        best = max((c[0] for c in cells.values()), default=None)
+        best = max((round(c[0], 1) for c in cells.values()), default=None)  # as shown: ties are ties in print
         text = []
         for space in spaces:
             if space not in cells:
@@ -378,7 +378,7 @@ def write_table(grid: str, tasks: list, spaces: list, seeds: int, results: dict,
                 continue
             mean, std, rates = cells[space]
             cell = f"{mean:.1f} ± {std:.1f}" + ("" if len(rates) == seeds else f" ({len(rates)}/{seeds} seeds)")
-            text.append(f"**{cell}**" if mean == best > 0 else cell)  # ties alike; a row of zeros has no best
+            text.append(f"**{cell}**" if round(mean, 1) == best > 0 else cell)  # ties alike; a row of zeros: none
         lines.append(f"| {task} | " + " | ".join(text) + " |")
     (out / f"{grid}.md").write_text("\n".join(lines) + "\n")
     (out / f"{grid}.csv").write_text("\n".join(rows) + "\n")

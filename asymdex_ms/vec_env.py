@@ -13,8 +13,11 @@ auto-resets draw from torch's), so two fresh runs with the same seed are the sam
 import copy
 import functools
 import multiprocessing
+import os
 import random
 import signal
+import sys
+from pathlib import Path
 from typing import Optional
 
 import gymnasium as gym
@@ -22,6 +25,7 @@ import numpy as np
 import torch
 from mani_skill.envs.utils.randomization.batched_rng import BatchedRNG
 
+import asymdex_ms
 from asymdex_ms import cli
 
 # What a restored env also needs to continue exactly as the original: its RNGs (auto-resets draw
@@ -103,10 +107,19 @@ def restore(env, state: dict):
 class _CPUEnv(gym.Wrapper):
     """One CPU env in a worker process: numpy in and out, and a settable ``env_state`` (see snapshot)."""
 
-    def __init__(self, env_id: str, kwargs: dict, seed: int, index: int):
-        # gymnasium also builds the first env in the trainer (to read its spaces): only a worker process ignores
-        # the stop signals (the trainer's to handle: it stops the workers), runs one thread and reseeds
+    def __init__(self, env_id: str, kwargs: dict, seed: int, index: int, trainer: dict):
+        # gymnasium also builds the first env in the trainer (to read its spaces): only a worker process takes the
+        # trainer's environment variables, ignores the stop signals (the trainer's to handle: it stops the
+        # workers), runs one thread and reseeds
         if multiprocessing.parent_process() is not None:
+            # forked from the forkserver, a worker has the server's environment and the package it imported
+            os.environ.clear()
+            os.environ.update(trainer["environ"])
+            if str(Path(asymdex_ms.__file__).resolve()) != trainer["package"]:
+                raise RuntimeError(
+                    f"the env workers import asymdex_ms from {asymdex_ms.__file__}, the trainer from "
+                    f"{trainer['package']}: install the package you run (pip install -e .)"
+                )
             for s in cli.STOP_SIGNALS:
                 signal.signal(s, signal.SIG_IGN)
             torch.set_num_threads(1)  # one env per worker: a thread pool only adds contention (see cli.run)
@@ -139,10 +152,12 @@ def _worker_start_method() -> str:
     """How CPU env workers start. "forkserver" where the platform has one: a server process imports the package
     once, and each worker is forked from it, ready in ~0.1 s instead of a fresh ~6 s import of torch and ManiSkill
     (measured here: 2 BlockInCup-v1 workers built and reset in 2.3 s vs 8.9 s with "spawn"). Never a fork of the
-    trainer itself: a child would inherit its SAPIEN/Vulkan state and can hang."""
-    if "forkserver" not in multiprocessing.get_all_start_methods():
+    trainer itself: a child would inherit its SAPIEN/Vulkan state and can hang. Linux only: on macOS a fork after
+    torch and the Metal/Vulkan libraries are loaded is unsafe, so workers are spawned there, as everywhere else.
+    The preload list is the process's: it replaces one set before, and once the server runs it has no effect."""
+    if not sys.platform.startswith("linux"):
         return "spawn"
-    multiprocessing.set_forkserver_preload(["asymdex_ms", "asymdex_ms.vec_env"])  # once the server runs: no effect
+    multiprocessing.set_forkserver_preload(["asymdex_ms", "asymdex_ms.vec_env"])
     return "forkserver"
 
 
@@ -164,7 +179,8 @@ class Envs:
         else:
             if is_maniskill(env_id):
                 kwargs = dict(kwargs, sim_backend="cpu")
-            fns = [functools.partial(_CPUEnv, env_id, kwargs, seed, i) for i in range(num_envs)]
+            trainer = dict(environ=dict(os.environ), package=str(Path(asymdex_ms.__file__).resolve()))
+            fns = [functools.partial(_CPUEnv, env_id, kwargs, seed, i, trainer) for i in range(num_envs)]
             self.envs = gym.vector.AsyncVectorEnv(
                 fns, context=_worker_start_method(), autoreset_mode=gym.vector.AutoresetMode.SAME_STEP
             )

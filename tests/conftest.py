@@ -24,10 +24,13 @@ def renderer():
     the last object that uses it, so without this, every test that renders after the envs before it were closed
     would pay for a new one."""
     from mani_skill.envs.utils.system.backend import parse_sim_and_render_backend
-    from mani_skill.render.utils import can_render
 
     device = parse_sim_and_render_backend("physx_cpu", "gpu").render_device
-    yield sapien.render.RenderSystem(device) if device is not None and can_render(device) else None
+    try:
+        system = sapien.render.RenderSystem(device) if device is not None else None
+    except RuntimeError:  # no Vulkan device: tests/test_setup.py says so, and the tests that need one fail
+        system = None
+    yield system
 
 
 def make(env_id="BlockInCup-v1", **kwargs):

@@ -355,6 +355,18 @@ def test_building_cpu_envs_leaves_the_trainer_as_it_was():
     assert torch.equal(torch.get_rng_state(), rng) and torch.get_num_threads() == threads
 
 
+def test_cpu_workers_see_the_trainer_s_environment_as_it_is_when_they_start(monkeypatch):
+    """Workers are forked from a server started with the first envs of a process: each still gets the trainer's
+    environment variables of the moment its envs are made, as a spawned worker would."""
+    Envs(TOY, {}, 1, gpu=False).close()  # the server runs from here on
+    monkeypatch.setenv("ASYMDEX_MS_PROBE", "set later")
+    envs = Envs(TOY, {}, 1, gpu=False)
+    try:
+        assert envs.base_attr("environ").get("ASYMDEX_MS_PROBE") == "set later"
+    finally:
+        envs.close()
+
+
 def test_a_second_trainer_on_the_same_run_is_refused(tmp_path):
     proc, _ = _start_trainer(tmp_path, "busy")
     try:

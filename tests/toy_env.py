@@ -4,6 +4,8 @@ Deterministic given its seed, and it exposes get_state/set_state/get_obs, so the
 checkpoint it exactly. Workers import it through the env id "toy_env:PointReach-v0".
 """
 
+import os
+
 import gymnasium as gym
 import numpy as np
 
@@ -16,6 +18,11 @@ class PointReach(gym.Env):
         """``nan_reward_after``: from this many steps on the reward is NaN (a broken env, for the trainer's tests).
         ``success_radius``: how close to the goal is a success (which ends the episode)."""
         self.nan_reward_after, self.success_radius, self.steps = nan_reward_after, float(success_radius), 0
+
+    @property
+    def environ(self) -> dict:
+        """The environment variables of the process the env runs in."""
+        return dict(os.environ)
 
     def reset(self, *, seed=None, options=None):
         super().reset(seed=seed)
