@@ -104,6 +104,11 @@ def restore(env, state: dict):
     return base.get_obs()
 
 
+def _package_path() -> str:
+    """Where this process imported asymdex_ms from."""
+    return str(Path(asymdex_ms.__file__).resolve())
+
+
 class _CPUEnv(gym.Wrapper):
     """One CPU env in a worker process: numpy in and out, and a settable ``env_state`` (see snapshot)."""
 
@@ -115,7 +120,7 @@ class _CPUEnv(gym.Wrapper):
             # forked from the forkserver, a worker has the server's environment and the package it imported
             os.environ.clear()
             os.environ.update(trainer["environ"])
-            if str(Path(asymdex_ms.__file__).resolve()) != trainer["package"]:
+            if _package_path() != trainer["package"]:
                 raise RuntimeError(
                     f"the env workers import asymdex_ms from {asymdex_ms.__file__}, the trainer from "
                     f"{trainer['package']}: install the package you run (pip install -e .)"
@@ -149,12 +154,12 @@ class _CPUEnv(gym.Wrapper):
 
 
 def _worker_start_method() -> str:
-    """How CPU env workers start. "forkserver" where the platform has one: a server process imports the package
-    once, and each worker is forked from it, ready in ~0.1 s instead of a fresh ~6 s import of torch and ManiSkill
-    (measured here: 2 BlockInCup-v1 workers built and reset in 2.3 s vs 8.9 s with "spawn"). Never a fork of the
-    trainer itself: a child would inherit its SAPIEN/Vulkan state and can hang. Linux only: on macOS a fork after
-    torch and the Metal/Vulkan libraries are loaded is unsafe, so workers are spawned there, as everywhere else.
-    The preload list is the process's: it replaces one set before, and once the server runs it has no effect."""
+    """How CPU env workers start. On Linux "forkserver": a server process imports the package once, and each worker
+    is forked from it, ready in ~0.1 s instead of a fresh ~6 s import of torch and ManiSkill (measured here: 2
+    BlockInCup-v1 workers built and reset in 2.3 s vs 8.9 s with "spawn"). Elsewhere "spawn": on macOS a fork after
+    torch and the Metal/Vulkan libraries are loaded is unsafe. Never a fork of the trainer itself: a child would
+    inherit its SAPIEN/Vulkan state and can hang. The preload list is the process's: it replaces one set before,
+    and once the server runs it has no effect."""
     if not sys.platform.startswith("linux"):
         return "spawn"
     multiprocessing.set_forkserver_preload(["asymdex_ms", "asymdex_ms.vec_env"])
@@ -179,7 +184,7 @@ class Envs:
         else:
             if is_maniskill(env_id):
                 kwargs = dict(kwargs, sim_backend="cpu")
-            trainer = dict(environ=dict(os.environ), package=str(Path(asymdex_ms.__file__).resolve()))
+            trainer = dict(environ=dict(os.environ), package=_package_path())
             fns = [functools.partial(_CPUEnv, env_id, kwargs, seed, i, trainer) for i in range(num_envs)]
             self.envs = gym.vector.AsyncVectorEnv(
                 fns, context=_worker_start_method(), autoreset_mode=gym.vector.AutoresetMode.SAME_STEP
