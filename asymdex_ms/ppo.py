@@ -644,10 +644,11 @@ def _train(args: Args, envs: Envs, run_dir: Path, resume_state, batch_size: int,
                 old.unlink()
 
     logs = Logs(run_dir, update, global_step, args)
-    b_obs = torch.zeros(args.num_steps, num_envs, envs.obs_dim, device=device)
+    # b_next_obs[t]: the observation after step t, or where an episode ended there, its final one
+    b_obs, b_next_obs = (torch.zeros(args.num_steps, num_envs, envs.obs_dim, device=device) for _ in range(2))
     b_actions = torch.zeros(args.num_steps, num_envs, envs.act_dim, device=device)
-    b_logprobs, b_rewards, b_terminated, b_ended, b_values, b_next_values = (
-        torch.zeros(args.num_steps, num_envs, device=device) for _ in range(6)
+    b_logprobs, b_rewards, b_terminated, b_ended = (
+        torch.zeros(args.num_steps, num_envs, device=device) for _ in range(4)
     )
     print(
         f"[ppo] {args.env_id} | space {args.space} | alpha {args.alpha} | {args.sim_backend} sim | {num_envs} envs x "
@@ -664,15 +665,13 @@ def _train(args: Args, envs: Envs, run_dir: Path, resume_state, batch_size: int,
                 start = time.perf_counter()
                 finished = dict(ret=[], length=[], success=[])
                 torch.set_num_threads(rollout_threads)
-                # ---- rollout
-                with torch.no_grad():
-                    value = agent.value(obs)
+                # ---- rollout (only the actor acts; the critic values the whole rollout after it, in two batches)
                 for t in range(args.num_steps):
                     with torch.no_grad():
                         dist = agent.dist(obs)
                         action = dist.sample()
                         b_logprobs[t] = dist.log_prob(action).sum(-1)
-                    b_obs[t], b_actions[t], b_values[t] = obs, action, value
+                    b_obs[t], b_actions[t] = obs, action
                     obs, reward, terminated, truncated, done, final_obs, success = envs.step(action)
                     obs, reward, final_obs = obs.to(device), reward.to(device), final_obs.to(device)
                     if not (torch.isfinite(obs).all() and torch.isfinite(reward).all()):
@@ -681,10 +680,7 @@ def _train(args: Args, envs: Envs, run_dir: Path, resume_state, batch_size: int,
                             f"without saving: {checkpoints / 'latest.pt'} keeps the last good checkpoint"
                         )
                     done = done.to(device)
-                    with torch.no_grad():
-                        # V of the next step's state, and the bootstrap: the episode's final state where one ended
-                        value = agent.value(obs)
-                        b_next_values[t] = torch.where(done, agent.value(final_obs), value) if done.any() else value
+                    b_next_obs[t] = final_obs
                     dead_end = dead_ends(terminated, success, args.bootstrap_success).to(device)
                     b_rewards[t], b_terminated[t], b_ended[t] = reward, dead_end.float(), done.float()
                     ep_return += reward
@@ -700,7 +696,13 @@ def _train(args: Args, envs: Envs, run_dir: Path, resume_state, batch_size: int,
                         raise cli.Interrupted(stop.signum)
                 rollout_time = time.perf_counter() - start
                 torch.set_num_threads(update_threads)
-                # ---- GAE (time limits and successes bootstrap from next_values; dead ends do not)
+                # ---- GAE (time limits and successes bootstrap from V(b_next_obs); dead ends do not). Valued in
+                # batches, not a step at a time: the same normalizer acted, and a 2-row critic pass beside the
+                # workers cost ~20% of a 2-env CPU rollout's speed (README, "Training on 2 cores")
+                with torch.no_grad():
+                    b_values, b_next_values = (
+                        agent.value(x.view(-1, envs.obs_dim)).view_as(b_rewards) for x in (b_obs, b_next_obs)
+                    )
                 advantages, returns = compute_gae(
                     b_rewards, b_values, b_terminated, b_ended, b_next_values, args.gamma, args.gae_lambda
                 )

@@ -6,6 +6,9 @@ import pytest
 import torch
 from conftest import NO_RANDOMIZATION
 
+from asymdex_ms.agents.arm_kinematics import ArmChain
+from asymdex_ms.agents.kinova_gen3 import IK_TOLERANCE, KinovaGen3AbilityLeft, KinovaGen3AllegroRight
+from asymdex_ms.assets.arm_hand import ensure_arm_hand
 from asymdex_ms.envs import se3
 from asymdex_ms.envs.randomization import FRICTION_RANGE, OBSERVATION_NOISE
 
@@ -56,6 +59,31 @@ def test_ik_tracks_feasible_targets(arm_env):
     )
     assert position.quantile(0.95) < 1e-3 and rotation.quantile(0.95) < 1e-2
     assert not unreachable.any()
+
+
+@pytest.mark.parametrize("agent", [KinovaGen3AllegroRight, KinovaGen3AbilityLeft], ids=lambda a: a.hand)
+def test_one_env_ik_on_pinocchio_matches_the_batched_torch_solve(agent):
+    """The CPU sim's single env solves its IK on SAPIEN's pinocchio, the GPU sim's batch in torch ops: the same
+    steps, so the same result to float32's precision, also from near the joint limits and for targets that take
+    every iteration."""
+    chain = ArmChain(ensure_arm_hand(agent.hand), agent.base_link_name)
+    g = torch.Generator().manual_seed(0)
+    for k in range(40):
+        q = torch.maximum(torch.minimum((torch.rand(1, 7, generator=g) * 2 - 1) * 2.5, chain.upper), chain.lower)
+        p, R, _, _ = chain.forward(q)
+        reach = 0.1 if k % 2 else 0.002
+        turn = se3.quaternion_to_matrix(
+            se3.axis_angle_to_quaternion((torch.rand(1, 3, generator=g) * 2 - 1) * 5 * reach)
+        )
+        args = (q, p + (torch.rand(1, 3, generator=g) * 2 - 1) * reach, turn @ R)
+        kwargs = dict(iters=5, tolerance=IK_TOLERANCE, damping=0.05)
+        one, batched = chain.solve(*args, **kwargs), chain._solve_batched(*args, **kwargs)
+        assert torch.equal(one[0], chain._solve_one(*args, **kwargs)[0])  # one CPU env takes pinocchio
+        assert [x.shape for x in one] == [x.shape for x in batched]
+        assert (one[0] - batched[0]).abs().max() < 1e-4  # rad
+        assert (one[1] - batched[1]).abs().max() < 1e-5  # m
+        assert (one[2] - batched[2]).abs().max() < 1e-5
+        assert (one[3] - batched[3]).abs().max() < 1e-5 and (one[4] - batched[4]).abs().max() < 1e-4
 
 
 def test_unreachable_targets_degrade_gracefully(env_factory):

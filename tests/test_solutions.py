@@ -108,7 +108,8 @@ def test_the_beans_are_poured_and_a_dip_does_not_count(monkeypatch):
     assert rims_met and poured == 0
 
 
-DIP_SEED = 4  # a seed where the dip meets the paper's rim test (as the first episode of a fresh env)
+DIP_SEED = 1  # a seed where the dip meets the paper's rim test (as the first episode of a fresh env; 4 until the
+# CPU sim's arm IK went to pinocchio, whose float64 changed every step's last bits: now 1 and 2 of seeds 0-3)
 
 
 def test_the_index_fingertip_presses_the_rocker_and_the_switch_stays_in_its_grasp():

@@ -1,15 +1,19 @@
 """Forward kinematics of a serial arm from its URDF, and batched damped-least-squares IK.
 
 The arm agents turn hand base pose targets (from the world actions or Eq. 1) into arm joint targets with
-``ArmChain.solve``. Everything is torch over environments, so it runs on the GPU sim as on the CPU one,
-and costs a few dozen small tensor ops per iteration.
+``ArmChain.solve``. The solve is torch over environments, so it runs on the GPU sim; for the CPU sim's single env
+the same steps take their kinematics from SAPIEN's pinocchio model instead, in float64: measured side by side on
+one env (`baselines/ik_backends.py`), a control step's solve took 1528 us in torch ops (a few us each) and 241 us
+with pinocchio, and the two agree to 2e-5 rad.
 """
 
+import math
 import xml.etree.ElementTree as ET
 from pathlib import Path
 
 import numpy as np
 import torch
+from sapien.wrapper.pinocchio_model import PinocchioModel  # None where SAPIEN has none (not Linux, no pinocchio)
 
 from asymdex_ms.envs import se3
 
@@ -68,6 +72,7 @@ class ArmChain:
         K = torch.zeros(len(self.joint_names), 4, 4, device=device)
         K[:, :3, :3] = se3.skew(self.axes)
         self._K, self._K2, self._eye = K, K @ K, torch.eye(4, device=device)
+        self._urdf_path, self._tip_link, self._pinocchio = urdf_path, tip_link, None
 
     def forward(self, q: torch.Tensor):
         """Tip pose (p (N, 3), R (N, 3, 3)) in the root frame, and each joint's axis and origin there
@@ -100,6 +105,12 @@ class ArmChain:
         control step, so from the previous step's joint targets one step usually suffices.
         Returns the joint values, the tip pose (p, R) they reach, and its position (m) and rotation (rad) errors.
         """
+        if q.device.type == "cpu" and len(q) == 1 and PinocchioModel is not None:
+            return self._solve_one(q, target_p, target_R, iters, tolerance, damping)
+        return self._solve_batched(q, target_p, target_R, iters, tolerance, damping)
+
+    def _solve_batched(self, q, target_p, target_R, iters: int, tolerance: tuple, damping: float):
+        """``solve`` in torch ops over the batch."""
         eye = torch.eye(6, device=q.device)
         for i in range(iters + 1):
             p, R, axes, points = self.forward(q)
@@ -116,3 +127,44 @@ class ArmChain:
             dq = J.transpose(1, 2) @ torch.linalg.solve(J @ J.transpose(1, 2) + damping**2 * eye, err.unsqueeze(-1))
             stepped = torch.maximum(torch.minimum(q + dq.squeeze(-1), self.upper), self.lower)
             q = torch.where(moving.unsqueeze(-1), stepped, q)
+
+    def _solve_one(self, q, target_p, target_R, iters: int, tolerance: tuple, damping: float):
+        """``solve`` for a batch of one env on the CPU: the same steps, with the tip pose and its Jacobian from
+        pinocchio (the one SAPIEN ships, as ManiSkill's CPU IK uses), in float64."""
+        model, qpos, arm, link, lower, upper, eye = self._pinocchio_model()
+        target_p, target_R = (np.asarray(x.numpy()[0], dtype=np.float64) for x in (target_p, target_R))
+        joints = np.asarray(q.numpy()[0], dtype=np.float64)
+        for i in range(iters + 1):
+            qpos[arm] = joints
+            model.compute_forward_kinematics(qpos)
+            T = model.get_link_pose(link).to_transformation_matrix()
+            p, R = T[:3, 3], T[:3, :3]
+            E = target_R @ R.T
+            dp = target_p - p
+            spin = (0.5 * (E[2, 1] - E[1, 2]), 0.5 * (E[0, 2] - E[2, 0]), 0.5 * (E[1, 0] - E[0, 1]))
+            position_error = math.hypot(*dp)
+            rotation_error = math.atan2(math.hypot(*spin), 0.5 * (E[0, 0] + E[1, 1] + E[2, 2] - 1))
+            if i == iters or (position_error < tolerance[0] and rotation_error < tolerance[1]):
+                break
+            # the link-frame Jacobian turned into the root frame: the tip point's velocity and the angular one
+            local = model.compute_single_link_local_jacobian(qpos, link)[:, arm]
+            J = np.concatenate([R @ local[:3], R @ local[3:]])
+            dq = J.T @ np.linalg.solve(J @ J.T + damping**2 * eye, np.concatenate([dp, spin]))
+            joints = np.minimum(np.maximum(joints + dq, lower), upper)
+        as_batch = lambda a: torch.from_numpy(np.asarray(a, dtype=np.float32)[None])  # noqa: E731
+        return as_batch(joints), as_batch(p), as_batch(R), as_batch(position_error), as_batch(rotation_error)
+
+    def _pinocchio_model(self):
+        """SAPIEN's pinocchio model of the whole URDF, a qpos buffer for it, the chain's columns in it, the tip
+        link's index, the joint limits and a 6x6 identity; made on first use."""
+        if self._pinocchio is None:
+            root = ET.parse(self._urdf_path).getroot()
+            joints = [j.get("name") for j in root.iter("joint") if j.get("type") != "fixed"]
+            links = [link.get("name") for link in root.iter("link")]
+            model = PinocchioModel(Path(self._urdf_path).read_text(), np.zeros(3))
+            model.set_joint_order(joints)
+            model.set_link_order(links)
+            arm = np.array([joints.index(name) for name in self.joint_names])
+            limits = (self.lower.cpu().double().numpy(), self.upper.cpu().double().numpy())
+            self._pinocchio = (model, np.zeros(len(joints)), arm, links.index(self._tip_link), *limits, np.eye(6))
+        return self._pinocchio

@@ -35,7 +35,8 @@ class BlockInCupArmEnv(ArmBimanualEnv, BlockInCupEnv):
     between the arms at alpha 0.5, and both base targets were blocked: BlockInCup-v1's reference solution failed
     10/10 there. Facing each other, the arms come from opposite sides, and the same solution
     (``asymdex_ms/solutions/block_in_cup.py``) succeeds on 60/60 seeds (0-59), in 64 steps on average over seeds
-    0-19 (``python -m asymdex_ms.solve --env-id BlockInCupArm-v1 --episodes 20``).
+    0-19 (``python -m asymdex_ms.solve --env-id BlockInCupArm-v1 --episodes 20``; the same figures with the CPU
+    sim's arm IK on pinocchio).
 
     **Failure:** the block or the cup falls to the ground (episodes also end at the time limit:
     150 control steps = 2.5 s at 60 Hz).

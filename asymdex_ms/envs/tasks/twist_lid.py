@@ -43,8 +43,9 @@ class TwistLidEnv(ArmBimanualEnv):
     per step, 6 rad in 300 steps; turning it gave 3.8-5.6 rad), but the reference solution
     (``asymdex_ms/solutions/twist_lid.py``: palm down over the lid, the middle fingertip pressing the lid's top
     and sweeping it round with its abduction joint, about 2 rad a stroke) turns it past 3 pi on 60/60 seeds
-    (0-59, action noise on), in 186 steps on average over seeds 0-19 (183 before the arm's IK step kept its
-    direction, 185 before the control path's closed forms), touching the lid with that fingertip alone.
+    (0-59, action noise on), in 182 steps on average over seeds 0-19 (186 before the CPU sim's arm IK went to
+    pinocchio, 183 before the IK step kept its direction, 185 before the control path's closed forms), touching
+    the lid with that fingertip alone.
     """
 
     robot_poses = (sapien.Pose(p=[1.138, -0.18, 0.70], q=[0.0, 0.0, 0.0, 1.0]), sapien.Pose(p=[0.0, -0.15, 0.6]))
