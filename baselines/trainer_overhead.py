@@ -62,6 +62,8 @@ def training(train_args: ppo.Args) -> tuple:
     def timed_step(envs, action):
         start = time.perf_counter()
         result = step(envs, action)
+        if envs.device.type == "cuda":
+            torch.cuda.synchronize()  # the GPU sim's step returns before its kernels finish
         stepping[0] += time.perf_counter() - start
         stepping[1] += envs.num_envs
         return result

@@ -109,7 +109,7 @@ def test_the_beans_are_poured_and_a_dip_does_not_count(monkeypatch):
 
 
 DIP_SEED = 1  # a seed where the dip meets the paper's rim test (as the first episode of a fresh env; 4 until the
-# CPU sim's arm IK went to pinocchio, whose float64 changed every step's last bits: now 1 and 2 of seeds 0-3)
+# CPU sim's arm IK went to pinocchio, whose arithmetic changed every step's last bits: now 1 and 2 of seeds 0-3)
 
 
 def test_the_index_fingertip_presses_the_rocker_and_the_switch_stays_in_its_grasp():

@@ -2,7 +2,7 @@
 
 The arm agents turn hand base pose targets (from the world actions or Eq. 1) into arm joint targets with
 ``ArmChain.solve``. The solve is torch over environments, so it runs on the GPU sim; for the CPU sim's single env
-the same steps take their kinematics from SAPIEN's pinocchio model instead, in float64: measured side by side on
+the same steps take their kinematics from SAPIEN's pinocchio model instead, in numpy: measured side by side on
 one env (`baselines/ik_backends.py`), a control step's solve took 1528 us in torch ops (a few us each) and 241 us
 with pinocchio, and the two agree to 2e-5 rad.
 """
@@ -130,7 +130,8 @@ class ArmChain:
 
     def _solve_one(self, q, target_p, target_R, iters: int, tolerance: tuple, damping: float):
         """``solve`` for a batch of one env on the CPU: the same steps, with the tip pose and its Jacobian from
-        pinocchio (the one SAPIEN ships, as ManiSkill's CPU IK uses), in float64."""
+        pinocchio (the one SAPIEN ships, as ManiSkill's CPU IK uses): the pose in SAPIEN's float32, the Jacobian
+        and the solve in float64."""
         model, qpos, arm, link, lower, upper, eye = self._pinocchio_model()
         target_p, target_R = (np.asarray(x.numpy()[0], dtype=np.float64) for x in (target_p, target_R))
         joints = np.asarray(q.numpy()[0], dtype=np.float64)

@@ -45,9 +45,9 @@ class PourEnv(ArmBimanualEnv):
     Calibrated with the reference solution (``asymdex_ms/solutions/pour.py``: carry the small cup upright above the
     big one, tip it about the axis across its handle at 0.02 rad per step, lower it once poured), which succeeds
     on 46 of seeds 0-59 in one run, 18 of seeds 0-19 in 250 steps on average (``python -m asymdex_ms.solve
-    --env-id Pour-v1 --episodes 60``), since the CPU sim's arm IK went to pinocchio (float64: the last bits of every
-    step changed). Before, 20 of seeds 0-19 in 252 steps and 25 of seeds 20-59 run on their own; before the control
-    path's closed forms, 19, 250 and 31:
+    --env-id Pour-v1 --episodes 60``), since the CPU sim's arm IK went to pinocchio (other arithmetic: the last
+    bits of every step changed). Before, 20 of seeds 0-19 in 252 steps and 25 of seeds 20-59 run on their own;
+    before the control path's closed forms, 19, 250 and 31:
     - ``default_alpha = 1``: the facilitating hand holds its cup still while the dominant hand pours (Eq. 1's
       alpha is the paper's free hyperparameter). The big cup stands on an open palm, held by contact alone, and
       Eq. 1 turns it by (1 - alpha) of every relative tip, the other way, about the dominant base. The solution
