@@ -10,6 +10,7 @@ Then, for the batched path, the forward kinematics and Jacobian that each damped
 """
 
 import contextlib
+import functools
 import io
 import json
 import sys
@@ -36,11 +37,13 @@ def cases(chain: ArmChain, n: int, seed: int):
         yield kind, (q, p + (torch.rand(1, 3, generator=g) * 2 - 1) * 0.002 * scale, turn @ R)
 
 
-def median_us(solve, args, repeats: int) -> float:
+def median_us(fn, repeats: int) -> float:
+    """Median microseconds of ``fn()`` over ``repeats`` calls, after one untimed."""
+    fn()
     times = []
     for _ in range(repeats):
         start = time.perf_counter()
-        solve(*args, iters=5, tolerance=IK_TOLERANCE, damping=0.05)
+        fn()
         times.append(time.perf_counter() - start)
     return sorted(times)[len(times) // 2] * 1e6
 
@@ -53,10 +56,12 @@ def measure(n: int = 100, repeats: int = 20, seed: int = 0) -> list:
         us = {(kind, way): [] for kind in ("step", "far") for way in ("torch", "pinocchio")}
         worst = dict(joints_rad=0.0, position_m=0.0, position_error_m=0.0)
         for kind, args in cases(chain, n, seed):
-            us[kind, "torch"].append(median_us(chain._solve_batched, args, repeats))
-            us[kind, "pinocchio"].append(median_us(chain._solve_one, args, repeats))
-            a = chain._solve_batched(*args, iters=5, tolerance=IK_TOLERANCE, damping=0.05)
-            b = chain._solve_one(*args, iters=5, tolerance=IK_TOLERANCE, damping=0.05)
+            results = {}
+            for way, solve in (("torch", chain._solve_batched), ("pinocchio", chain._solve_one)):
+                run = functools.partial(solve, *args, iters=5, tolerance=IK_TOLERANCE, damping=0.05)
+                us[kind, way].append(median_us(run, repeats))
+                results[way] = run()
+            a, b = results["torch"], results["pinocchio"]
             for key, i in (("joints_rad", 0), ("position_m", 1), ("position_error_m", 3)):
                 worst[key] = max(worst[key], (a[i] - b[i]).abs().max().item())
         row = dict(hand=agent.hand, largest_difference=worst)
@@ -65,20 +70,12 @@ def measure(n: int = 100, repeats: int = 20, seed: int = 0) -> list:
         rows.append(row)
         print(
             f"{agent.hand}: a step's solve, torch {row['step_torch_us']:.0f} us, pinocchio "
-            f"{row['step_pinocchio_us']:.0f}"
-            f" us; far, torch {row['far_torch_us']:.0f} us, pinocchio {row['far_pinocchio_us']:.0f} us; largest "
-            f"difference: joints {worst['joints_rad']:.1e} rad, position {worst['position_m']:.1e} m",
+            f"{row['step_pinocchio_us']:.0f} us; far, torch {row['far_torch_us']:.0f} us, pinocchio "
+            f"{row['far_pinocchio_us']:.0f} us; largest difference: joints {worst['joints_rad']:.1e} rad, "
+            f"position {worst['position_m']:.1e} m",
             flush=True,
         )
     return rows
-
-
-def kinematics_us(fn, repeats: int) -> float:
-    fn()
-    start = time.perf_counter()
-    for _ in range(repeats):
-        fn()
-    return (time.perf_counter() - start) / repeats * 1e6
 
 
 def batched_kinematics(repeats: int = 50) -> list:
@@ -92,16 +89,16 @@ def batched_kinematics(repeats: int = 50) -> list:
     assert other.get_joint_parameter_names() == chain.joint_names
 
     def ours(q):
-        p, R, axes, points = chain.forward(q)
-        return torch.cat([torch.linalg.cross(axes, p.unsqueeze(1) - points), axes], -1).transpose(1, 2)
+        p, _, axes, points = chain.forward(q)
+        return chain.jacobian(p, axes, points)
 
     rows = []
     for n in (1, 1024):
         q = torch.rand(n, 7, generator=torch.Generator().manual_seed(n)) * 2 - 1
         row = dict(
             envs=n,
-            ours_us=kinematics_us(lambda: ours(q), repeats),
-            pytorch_kinematics_us=kinematics_us(lambda: (other.forward_kinematics(q), other.jacobian(q)), repeats),
+            ours_us=median_us(lambda: ours(q), repeats),
+            pytorch_kinematics_us=median_us(lambda: (other.forward_kinematics(q), other.jacobian(q)), repeats),
             jacobian_difference=(ours(q) - other.jacobian(q)).abs().max().item(),
         )
         rows.append(row)

@@ -3,7 +3,7 @@
 The arm agents turn hand base pose targets (from the world actions or Eq. 1) into arm joint targets with
 ``ArmChain.solve``. The solve is torch over environments, so it runs on the GPU sim; for the CPU sim's single env
 the same steps take their kinematics from SAPIEN's pinocchio model instead, in numpy: measured side by side on
-one env (`baselines/ik_backends.py`), a control step's solve took 1528 us in torch ops (a few us each) and 241 us
+one env (`baselines/ik_backends.py`), a control step's solve took 1534 us in torch ops (a few us each) and 244 us
 with pinocchio, and the two agree to 2e-5 rad.
 """
 
@@ -91,6 +91,12 @@ class ArmChain:
         axes = (T[..., :3, :3] @ self.axes.unsqueeze(-1)).squeeze(-1)
         return tip[:, :3, 3], tip[:, :3, :3], axes, T[..., :3, 3]
 
+    @staticmethod
+    def jacobian(p: torch.Tensor, axes: torch.Tensor, points: torch.Tensor) -> torch.Tensor:
+        """The tip's Jacobian (N, 6, J) in the root frame from ``forward``'s outputs: rows are the tip point's
+        velocity, then the angular velocity."""
+        return torch.cat([torch.linalg.cross(axes, p.unsqueeze(1) - points), axes], -1).transpose(1, 2)
+
     def pose(self, q: torch.Tensor):
         """Tip pose (p, q wxyz) in the root frame."""
         p, R, _, _ = self.forward(q)
@@ -123,7 +129,7 @@ class ArmChain:
             moving = (position_error >= tolerance[0]) | (rotation_error >= tolerance[1])
             if i == iters or not moving.any():
                 return q, p, R, position_error, rotation_error
-            J = torch.cat([torch.linalg.cross(axes, p.unsqueeze(1) - points), axes], -1).transpose(1, 2)
+            J = self.jacobian(p, axes, points)
             dq = J.transpose(1, 2) @ torch.linalg.solve(J @ J.transpose(1, 2) + damping**2 * eye, err.unsqueeze(-1))
             stepped = torch.maximum(torch.minimum(q + dq.squeeze(-1), self.upper), self.lower)
             q = torch.where(moving.unsqueeze(-1), stepped, q)
