@@ -5,7 +5,8 @@ import pytest
 import torch
 from conftest import ALL_TASKS, ARM_TASKS, NO_RANDOMIZATION, SHADOW_TASKS, make
 
-from asymdex_ms.envs.spaces import SPACES
+from asymdex_ms.envs.poses import world_pose
+from asymdex_ms.envs.spaces import ROLES, SPACES
 
 PAPER_DIMS = {"sym": (176, 52), "asym": (108, 32), "rel": (163, 46), "asymdex": (88, 26)}
 # Appendix D (Allegro facilitating hand, as in the paper's simulation), and with the Ability hand (10 observed,
@@ -186,6 +187,44 @@ def test_drive_targets_are_set_as_maniskill_sets_them(env_factory, env_id):
             agent.robot.set_joint_drive_targets(targets, controller.joints, index)  # ManiSkill's path
             assert torch.equal(ours, agent.robot.get_drive_targets()[:, index]), (agent.uid, name)
             assert torch.allclose(ours, targets), (agent.uid, name)
+
+
+@pytest.mark.parametrize("env_id", ["Switch-v1", "Pour-v1"])
+def test_poses_are_read_as_maniskill_reads_them(env_factory, env_id):
+    """The CPU shortcut of `poses.world_pose` gives ManiSkill's `pose` to the bit: every link of both robots, the
+    task's objects (Switch-v1's are links of one articulation, Pour-v1's actors) and a merged actor (the beans),
+    after steps that moved them."""
+    env = env_factory(env_id)
+    u = env.unwrapped
+    env.reset(seed=0)
+    g = torch.Generator().manual_seed(0)
+    for _ in range(5):
+        env.step(torch.rand(env.action_space.shape, generator=g) * 2 - 1)
+    bodies = [*u.dominant.robot.links, *u.facilitating.robot.links, u.dominant_object, u.facilitating_object]
+    for body in bodies + ([u.bean_view] if env_id == "Pour-v1" else []):
+        p, q = world_pose(body)
+        assert torch.equal(p, body.pose.p) and torch.equal(q, body.pose.q), body.name
+        assert p.dtype == body.pose.p.dtype and p.shape == body.pose.p.shape
+
+
+def test_both_floating_bases_are_tracked_in_one_call_as_each_alone(env_factory):
+    """The env tracks both Shadow bases in one call on their rows (`HandAgent.tracks_like`): each hand gets the very
+    targets its own call gives. An arm tracks only its own base."""
+    env = env_factory("BottleCap-v1")
+    u = env.unwrapped
+    env.reset(seed=0)
+    g = torch.Generator().manual_seed(0)
+    agents = [u.dominant, u.facilitating]
+    roots = [u._base_joint_target[r] + 0.3 * torch.randn(1, 7, generator=g) for r in ROLES]
+    unit = torch.nn.functional.normalize
+    poses = [(torch.rand(1, 3, generator=g), unit(torch.randn(1, 4, generator=g))) for _ in ROLES]
+    assert agents[0].tracks_like(agents[1])
+    both = agents[0].track_base(torch.cat(roots), *(torch.cat(x) for x in zip(*poses)))
+    for i, agent in enumerate(agents):
+        for alone, row in zip(agent.track_base(roots[i], *poses[i]), both):
+            assert torch.equal(alone, row[i : i + 1])
+    arm = env_factory("TwistLid-v1").unwrapped
+    assert not arm.dominant.tracks_like(arm.facilitating) and not agents[0].tracks_like(arm.dominant)
 
 
 def test_nan_action_raises(env_factory):

@@ -184,6 +184,11 @@ class HandAgent(BaseAgent):
         target is replaced by the closest pose the root can reach, and ``unreachable`` is True."""
         raise NotImplementedError
 
+    def tracks_like(self, other: "HandAgent") -> bool:
+        """Whether this agent's ``track_base`` also tracks ``other``'s base, so that the env can track both hands in
+        one call on their rows (its tensor ops run once): true only where it reads nothing but its arguments."""
+        return False
+
     def controller_action(self, root_target, finger_targets) -> torch.Tensor:
         """The `pd_joint_pos` action: root joint targets, then finger targets (`action_joint_names` order)."""
         return torch.cat([root_target, finger_targets], dim=-1)

@@ -24,6 +24,7 @@ from asymdex_ms.agents.hand_agent import HandAgent
 from asymdex_ms.assets.arm_hand import ensure_arm_hand
 from asymdex_ms.assets.kinova_gen3 import ACTUATOR_LIMITS
 from asymdex_ms.envs import se3
+from asymdex_ms.envs.poses import world_pose
 
 ARM_JOINTS = [f"Actuator{i}" for i in range(1, 8)]
 # A base target further than this from what the solved joint targets reach counts as unreachable.
@@ -65,8 +66,7 @@ class KinovaGen3Hand(HandAgent):
         self.max_step = velocity / self._control_freq  # rad per control step
 
     def _root_frame(self):
-        root = self.robot.pose
-        return root.p, root.q
+        return world_pose(self.robot.root)
 
     def base_pose(self, arm_q: torch.Tensor):
         """World pose (p, q) of the hand base for arm joint values (N, 7)."""

@@ -106,6 +106,9 @@ class ShadowHand(HandAgent):
         base_p, base_q = start
         return torch.cat([base_p, floating_base.initial_wrist(base_q)], dim=-1), base_p, base_q
 
+    def tracks_like(self, other) -> bool:
+        return isinstance(other, ShadowHand)  # both floating bases: track_base reads only its arguments
+
     def track_base(self, root_target, base_p, base_q):
         """Every pose is reachable: the base joint targets are solved from the previous ones (not from the
         measured joints), so the redundant wrist joints stay anchored and move smoothly."""

@@ -52,6 +52,7 @@ from asymdex_ms.envs import se3, spaces
 from asymdex_ms.envs.building import place_at_rest
 from asymdex_ms.envs.episode import InHandStart, InteractionPhase, allocate_buffers, zero_buffers
 from asymdex_ms.envs.grasps import load_grasps
+from asymdex_ms.envs.poses import world_pose, world_position
 from asymdex_ms.envs.randomization import (
     ACTION_NOISE,
     FrictionRandomization,
@@ -381,37 +382,37 @@ class BimanualEnv(BaseEnv):
                 p, q = self._base_target[role]
                 dq = se3.axis_angle_to_quaternion(self.base_rotation_scale * a[:, 3:])
                 self._base_target[role] = (p + self.base_position_scale * a[:, :3], se3.quaternion_multiply(dq, q))
-        agent_action = {}
-        for uid, role in zip(self.agent.agents_dict, ROLES):
-            agent = self._role(role)
-            self._base_target[role], self._blocked[role] = self._bounded_lead(role, *self._base_target[role])
-            root, p, q, self._unreachable[role] = agent.track_base(
-                self._base_joint_target[role], *self._base_target[role]
-            )
-            self._base_joint_target[role], self._base_target[role] = root, (p, q)
-            agent_action[uid] = agent.controller_action(root, self._finger_target[role])
+        self._track_base_targets()
+        agent_action = {
+            uid: self._role(role).controller_action(self._base_joint_target[role], self._finger_target[role])
+            for uid, role in zip(self.agent.agents_dict, ROLES)
+        }
         super()._step_action(agent_action)
         self._prev_action = action
         self._after_step()
         return action
 
-    def _bounded_lead(self, role: str, p: torch.Tensor, q: torch.Tensor):
-        """The base target (p, q) pulled back to within ``max_base_lead`` of the real base, and where it was
-        pulled: a base that a contact blocks keeps a target just ahead of it, not one that runs away."""
-        max_p, max_r = self.max_base_lead
-        base_p, base_q = self.base_pose(role)
-        lead = p - base_p
-        distance = lead.norm(dim=-1, keepdim=True)
-        turn = se3.rotation_error(q, base_q)  # world rotation vector from the base to the target
-        angle = turn.norm(dim=-1, keepdim=True)
-        blocked = ((distance > max_p) | (angle > max_r)).squeeze(-1)
-        if not blocked.any():
-            return (p, q), blocked
-        p = torch.where(distance > max_p, base_p + lead * (max_p / distance.clamp_min(max_p)), p)
-        bounded_q = se3.quaternion_multiply(
-            se3.axis_angle_to_quaternion(turn * (max_r / angle.clamp_min(max_r))), base_q
-        )
-        return (p, torch.where(angle > max_r, bounded_q, q)), blocked
+    def _track_base_targets(self):
+        """Each hand's base target, pulled back to within ``max_base_lead`` of its base, and the root joint
+        targets that track it. Both hands' rows go through one call where they can: the bound always, the tracking
+        where both agents track alike (``HandAgent.tracks_like``), since a call costs its small tensor ops once
+        whatever its rows."""
+        n, agents = self.num_envs, [self._role(role) for role in ROLES]
+        rows = (slice(0, n), slice(n, 2 * n))  # the roles' rows, dominant first
+        target_p, target_q = (torch.cat(t) for t in zip(*(self._base_target[role] for role in ROLES)))
+        base_p, base_q = (torch.cat(t) for t in zip(*(self.base_pose(role) for role in ROLES)))
+        (p, q), blocked = bounded_lead(target_p, target_q, base_p, base_q, *self.max_base_lead)
+        if agents[0].tracks_like(agents[1]):
+            root = torch.cat([self._base_joint_target[role] for role in ROLES])
+            per_role = [[t[r] for t in agents[0].track_base(root, p, q)] for r in rows]
+        else:
+            per_role = [
+                agent.track_base(self._base_joint_target[role], p[r], q[r])
+                for agent, role, r in zip(agents, ROLES, rows)
+            ]
+        for role, r, (root, role_p, role_q, unreachable) in zip(ROLES, rows, per_role):
+            self._base_joint_target[role], self._base_target[role] = root, (role_p, role_q)
+            self._unreachable[role], self._blocked[role] = unreachable, blocked[r]
 
     def _after_step(self):
         """What follows every control step: the task's buffers, the phase's (the grasp phase's steadiness count),
@@ -495,8 +496,7 @@ class BimanualEnv(BaseEnv):
     # ------------------------------------------------------------------ poses
     def base_pose(self, role: str):
         """A hand base's world pose (p, q)."""
-        pose = self._role(role).base_link.pose
-        return pose.p, pose.q
+        return world_pose(self._role(role).base_link)
 
     def held_object(self, role: str):
         """The object a role holds or manipulates (``dominant_object`` / ``facilitating_object``)."""
@@ -504,12 +504,10 @@ class BimanualEnv(BaseEnv):
 
     def object_in_hand(self, role: str) -> torch.Tensor:
         """(N, 7) pose of a role's object in its hand base frame."""
-        obj = self.held_object(role).pose
-        return torch.cat(relative_pose(*self.base_pose(role), obj.p, obj.q), dim=-1)
+        return torch.cat(relative_pose(*self.base_pose(role), *world_pose(self.held_object(role))), dim=-1)
 
     def _P_f(self):
-        pose = self.facilitating_object.pose
-        return pose.p, pose.q
+        return world_pose(self.facilitating_object)
 
     # ------------------------------------------------------------------ observations
     def observation_components(self) -> dict:
@@ -523,7 +521,7 @@ class BimanualEnv(BaseEnv):
             return lambda: pose(*self.base_pose(role))
 
         def held(role):
-            return lambda: pose(getattr(self, f"{role}_object").pose.p, getattr(self, f"{role}_object").pose.q)
+            return lambda: pose(*world_pose(self.held_object(role)))
 
         out = {}
         for role in ROLES:
@@ -538,7 +536,7 @@ class BimanualEnv(BaseEnv):
             lambda: pose(*relative_pose(*self._P_f(), *self.base_pose("dominant"))), POSE, "hand_pose"
         )
         out["dominant_object_in_P_f"] = Component(
-            lambda: pose(*relative_pose(*self._P_f(), d_obj.pose.p, d_obj.pose.q)), POSE, "object_pose"
+            lambda: pose(*relative_pose(*self._P_f(), *world_pose(d_obj))), POSE, "object_pose"
         )
         out["facilitating_object_in_facilitating_base"] = Component(
             lambda: self.object_in_hand("facilitating"), POSE, "object_pose"
@@ -745,19 +743,19 @@ class BimanualEnv(BaseEnv):
         return torch.linalg.norm(self.object_in_hand(role)[:, :3] - self._grasp_place[role], dim=-1)
 
     def held_object_fell(self) -> torch.Tensor:
-        return (self.dominant_object.pose.p[:, 2] < self.fall_height) | (
-            self.facilitating_object.pose.p[:, 2] < self.fall_height
+        return (world_position(self.dominant_object)[:, 2] < self.fall_height) | (
+            world_position(self.facilitating_object)[:, 2] < self.fall_height
         )
 
     def palm_reward(self, point: torch.Tensor) -> torch.Tensor:
         """exp(-|palm - point|) for the dominant hand: Appendix C's R_hand_distance for the cup tasks."""
-        return torch.exp(-torch.linalg.norm(self.dominant.palm_link.pose.p - point, dim=-1))
+        return torch.exp(-torch.linalg.norm(world_position(self.dominant.palm_link) - point, dim=-1))
 
     def pinch_reward(self, point: torch.Tensor) -> torch.Tensor:
         """(1 - (|index tip - point| + |thumb tip - point|))^3 for the dominant hand: Appendix C's
         R_hand_distance for the tasks where the dominant hand reaches for a part."""
         tips = self.dominant.tip_links
-        distance = sum(torch.linalg.norm(tips[tip].pose.p - point, dim=-1) for tip in ("fftip", "thtip"))
+        distance = sum(torch.linalg.norm(world_position(tips[tip]) - point, dim=-1) for tip in ("fftip", "thtip"))
         return (1 - distance) ** 3
 
     def action_penalty(self, action: torch.Tensor) -> torch.Tensor:
@@ -767,11 +765,27 @@ class BimanualEnv(BaseEnv):
         return (action**2).sum(dim=-1)
 
 
+def bounded_lead(p, q, base_p, base_q, max_p: float, max_r: float):
+    """A base target (p, q) pulled back to within ``max_p`` (m) and ``max_r`` (rad) of the real base (base_p,
+    base_q), and where it was pulled: a base that a contact blocks keeps a target just ahead of it, not one that
+    runs away."""
+    lead = p - base_p
+    distance = lead.norm(dim=-1, keepdim=True)
+    turn = se3.rotation_error(q, base_q)  # world rotation vector from the base to the target
+    angle = turn.norm(dim=-1, keepdim=True)
+    blocked = ((distance > max_p) | (angle > max_r)).squeeze(-1)
+    if not blocked.any():
+        return (p, q), blocked
+    p = torch.where(distance > max_p, base_p + lead * (max_p / distance.clamp_min(max_p)), p)
+    bounded_q = se3.quaternion_multiply(se3.axis_angle_to_quaternion(turn * (max_r / angle.clamp_min(max_r))), base_q)
+    return (p, torch.where(angle > max_r, bounded_q, q)), blocked
+
+
 def world_point(obj, local) -> torch.Tensor:
     """(N, 3) world position of a point given in an object's frame (e.g. a cup's mouth)."""
-    pose = obj.pose
-    local = torch.as_tensor(local, dtype=torch.float32, device=pose.p.device).expand(len(pose.p), -1)
-    return pose.p + se3.quaternion_apply(pose.q, local)
+    p, q = world_pose(obj)
+    local = torch.as_tensor(local, dtype=torch.float32, device=p.device).expand(len(p), -1)
+    return p + se3.quaternion_apply(q, local)
 
 
 def hand_orientation(fingers, palm) -> torch.Tensor:

@@ -43,4 +43,6 @@ def split_relative_command(P_f: tuple, xi_d: tuple, delta_p: torch.Tensor, delta
     D = se3.pose_mul(xi_r[0] + delta_p, target_q, *se3.pose_inv(*xi_r))
     W = se3.pose_mul(*se3.pose_mul(*P_f, *D), *se3.pose_inv(*P_f))
     twist = se3.log(*W)
-    return se3.exp(alpha * twist), se3.exp((alpha - 1.0) * twist)
+    p, q = se3.exp(torch.cat([alpha * twist, (alpha - 1.0) * twist]))  # both powers in one batch of small ops
+    n = len(twist)
+    return (p[:n], q[:n]), (p[n:], q[n:])

@@ -14,6 +14,7 @@ from mani_skill.utils.structs.pose import Pose
 from asymdex_ms.envs import se3
 from asymdex_ms.envs.building import place_at_rest
 from asymdex_ms.envs.episode import Buffer
+from asymdex_ms.envs.poses import world_pose, world_position
 from asymdex_ms.envs.spaces import POSE, ROLES, Component
 from asymdex_ms.grasp import acquisition
 from asymdex_ms.grasp.pregrasp import load_pregrasps
@@ -194,7 +195,7 @@ class Acquisition:
         firm = []
         for role in self.grasp_roles:
             i = ROLES.index(role)
-            raised = self.env.held_object(role).pose.p[:, 2] - self._object_rest_z[:, i]
+            raised = world_position(self.env.held_object(role))[:, 2] - self._object_rest_z[:, i]
             firm.append(
                 (self._lift_step >= acquisition.LIFT_STEPS)
                 & (raised >= acquisition.OFF_TABLE)
@@ -231,9 +232,8 @@ class Acquisition:
         env = self.env
         ended = self._lift_step >= acquisition.GRASP_STEPS
         firm = self.grasp_firm().all(dim=-1)
-        dropped = torch.stack([env.held_object(r).pose.p[:, 2] < env.table_top for r in self.grasp_roles], dim=-1).any(
-            dim=-1
-        )
+        heights = torch.stack([world_position(env.held_object(r))[:, 2] for r in self.grasp_roles], dim=-1)
+        dropped = (heights < env.table_top).any(dim=-1)
         return dict(success=ended & firm, fail=dropped | (ended & ~firm), grasp_firm=firm)
 
     def dense_reward(self, obs, action, info) -> torch.Tensor:
@@ -247,7 +247,7 @@ class Acquisition:
             u_hand = se3.quaternion_apply(env.base_pose(role)[1], z)
             # the hand's z in the object frame at the start, seen in the world now
             u_in_object = se3.quaternion_apply(se3.quaternion_invert(start[:, 3:]), z)
-            u_obj = se3.quaternion_apply(env.held_object(role).pose.q, u_in_object)
+            u_obj = se3.quaternion_apply(world_pose(env.held_object(role))[1], u_in_object)
             total = total + acquisition.grasp_reward(now[:, :3], start[:, :3], u_obj, u_hand)
         return total
 

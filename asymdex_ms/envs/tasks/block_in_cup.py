@@ -7,6 +7,7 @@ from asymdex_ms.assets import objects
 from asymdex_ms.envs.bimanual import BimanualEnv, HandStart, hand_orientation, world_point
 from asymdex_ms.envs.building import mesh_actor
 from asymdex_ms.envs.grasps import GraspSeed
+from asymdex_ms.envs.poses import world_position
 from asymdex_ms.envs.tasks.common import CUP_ON_PALM, CUP_UPRIGHT_START, SHADOW_CUP
 from asymdex_ms.grasp.acquisition import OnTable
 
@@ -128,7 +129,7 @@ class BlockInCupEnv(BimanualEnv):
         self.dominant_object, self.facilitating_object = self.block, self.cup
 
     def evaluate(self):
-        distance = torch.linalg.norm(self.block.pose.p - self.cup.pose.p, dim=-1)
+        distance = torch.linalg.norm(world_position(self.block) - world_position(self.cup), dim=-1)
         return dict(success=distance < self.success_distance, fail=self.held_object_fell(), block_cup_distance=distance)
 
     def hand_distance_reward(self, info):

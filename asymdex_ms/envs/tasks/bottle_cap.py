@@ -4,6 +4,7 @@ from mani_skill.utils.registration import register_env
 
 from asymdex_ms.envs.bimanual import BimanualEnv, HandStart, hand_orientation, world_point
 from asymdex_ms.envs.building import seat_with_detent
+from asymdex_ms.envs.poses import world_position
 from asymdex_ms.envs.tasks.common import (
     ALONG_Z,
     BOTTLE_ACROSS_PALM,
@@ -140,13 +141,13 @@ class BottleCapEnv(BimanualEnv):
         return touching >= 2
 
     def evaluate(self):
-        off_seat = torch.linalg.norm(self.cap.pose.p - self.bottle_top(), dim=-1)
+        off_seat = torch.linalg.norm(world_position(self.cap) - self.bottle_top(), dim=-1)
         off = off_seat >= self.success_distance
         held = self.cap_held() if off.any() else torch.zeros_like(off)  # the contact queries only when it counts
         return dict(success=off & held, fail=self.held_object_fell(), cap_off_seat=off_seat, cap_held=held)
 
     def hand_distance_reward(self, info):
-        return self.pinch_reward(self.cap.pose.p)
+        return self.pinch_reward(world_position(self.cap))
 
     def progress_reward(self, info):
         return info["cap_off_seat"]

@@ -12,6 +12,7 @@ from asymdex_ms.envs.arm_bimanual import ArmBimanualEnv, standing_on_palm
 from asymdex_ms.envs.bimanual import ArmStart, world_point
 from asymdex_ms.envs.building import mesh_actor
 from asymdex_ms.envs.grasps import GraspSeed
+from asymdex_ms.envs.poses import world_pose, world_position
 from asymdex_ms.envs.tasks.common import ARM_CUP, HALF_PI
 
 
@@ -174,8 +175,8 @@ class PourEnv(ArmBimanualEnv):
     def _inside(self, role: str) -> torch.Tensor:
         """(beans, N) whether each bean is within a cup's inner cylinder."""
         d, cup = self.cup_dims[role], self.cup_f if role == "facilitating" else self.cup_d
-        beans = self.bean_view.pose.p.view(len(self.beans), self.num_envs, 3)
-        inv_p, inv_q = se3.pose_inv(cup.pose.p, cup.pose.q)
+        beans = world_position(self.bean_view).view(len(self.beans), self.num_envs, 3)
+        inv_p, inv_q = se3.pose_inv(*world_pose(cup))
         local = inv_p + se3.quaternion_apply(inv_q.repeat(len(self.beans), 1), beans.reshape(-1, 3)).view_as(beans)
         return (local[..., :2].norm(dim=-1) < d["inner_radius"]) & (local[..., 2].abs() < d["height"] / 2)
 
@@ -188,7 +189,7 @@ class PourEnv(ArmBimanualEnv):
         rim_d, rim_f = self.rims()
         distance = torch.linalg.norm(rim_d - rim_f, dim=-1)
         upright = se3.quaternion_apply(
-            self.cup_f.pose.q, torch.tensor([0.0, 0.0, 1.0], device=self.device).expand(self.num_envs, -1)
+            world_pose(self.cup_f)[1], torch.tensor([0.0, 0.0, 1.0], device=self.device).expand(self.num_envs, -1)
         )[:, 2]
         poured = self.beans_in_facilitating_cup()
         return dict(

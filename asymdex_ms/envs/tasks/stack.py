@@ -6,6 +6,7 @@ from asymdex_ms.assets import objects
 from asymdex_ms.envs.bimanual import BimanualEnv, HandStart, world_point
 from asymdex_ms.envs.building import mesh_actor
 from asymdex_ms.envs.grasps import GraspSeed
+from asymdex_ms.envs.poses import world_position
 from asymdex_ms.envs.tasks.common import CUP_ON_PALM, CUP_UPRIGHT_START, FINGERS_X_PALM_DOWN, SHADOW_CUP
 
 # Dominant (right) hand: forearm horizontal along +x, palm down, index side toward the other hand; it holds the
@@ -96,7 +97,7 @@ class StackEnv(BimanualEnv):
         self.dominant_object, self.facilitating_object = self.cup_d, self.cup_f
 
     def evaluate(self):
-        distance = torch.linalg.norm(self.cup_d.pose.p - self.cup_f.pose.p, dim=-1)
+        distance = torch.linalg.norm(world_position(self.cup_d) - world_position(self.cup_f), dim=-1)
         return dict(success=distance < self.success_distance, fail=self.held_object_fell(), cup_distance=distance)
 
     def hand_distance_reward(self, info):

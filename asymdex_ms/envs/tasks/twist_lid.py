@@ -7,6 +7,7 @@ from asymdex_ms.envs import se3
 from asymdex_ms.envs.arm_bimanual import ArmBimanualEnv, standing_on_palm
 from asymdex_ms.envs.bimanual import ArmStart
 from asymdex_ms.envs.episode import Buffer
+from asymdex_ms.envs.poses import world_pose, world_position
 from asymdex_ms.envs.tasks.common import ALONG_Z, HALF_PI
 
 # Cylinders in SAPIEN run along x; this pose turns them along the jar's z axis.
@@ -125,20 +126,20 @@ class TwistLidEnv(ArmBimanualEnv):
 
     def evaluate(self):
         up = torch.tensor([0.0, 0.0, 1.0], device=self.device).expand(self.num_envs, -1)
+        jar_p, jar_q = world_pose(self.jar)
         return dict(
             success=self.lid_turned > self.success_angle,
-            fail=self.jar.pose.p[:, 2] < self.fall_height,
+            fail=jar_p[:, 2] < self.fall_height,
             lid_turned=self.lid_turned.clone(),
-            jar_upright=se3.quaternion_apply(self.jar.pose.q, up)[:, 2],
+            jar_upright=se3.quaternion_apply(jar_q, up)[:, 2],
         )
 
     def finger_reward(self) -> torch.Tensor:
         """The finger contact reward: mean over the dominant fingertips of exp(-d / 1 cm), d the distance of the
         tip link's origin to the lid (0 on or inside its cylinder). That origin sits ~1 cm inside the fingertip, so
         one tip on the lid gives 0.074-0.080 (the reference solution's middle fingertip, seed 0), none near it ~0."""
-        lid = self.lid.pose
-        inv_p, inv_q = se3.pose_inv(lid.p, lid.q)
-        tips = torch.stack([tip.pose.p for tip in self.dominant.tip_links.values()], dim=1)  # (N, tips, 3)
+        inv_p, inv_q = se3.pose_inv(*world_pose(self.lid))
+        tips = torch.stack([world_position(tip) for tip in self.dominant.tip_links.values()], dim=1)  # (N, tips, 3)
         local = inv_p.unsqueeze(1) + (se3.quaternion_to_matrix(inv_q).unsqueeze(1) @ tips.unsqueeze(-1)).squeeze(-1)
         radial = (local[..., :2].norm(dim=-1) - self.lid_radius).clamp_min(0)
         axial = (local[..., 2].abs() - self.lid_half_height).clamp_min(0)
@@ -147,7 +148,8 @@ class TwistLidEnv(ArmBimanualEnv):
     def hand_distance_reward(self, info):
         """R_finger_dist + 10 R_hand_dist_penalty, the penalty -max(0.1 - |x_f - x_d|, 0) for palms closer
         than 0.1 m (the paper's -min(|x_f - x_d| - 0.1, 0) with its sign made a penalty)."""
-        distance = torch.linalg.norm(self.facilitating.palm_link.pose.p - self.dominant.palm_link.pose.p, dim=-1)
+        palms = world_position(self.facilitating.palm_link) - world_position(self.dominant.palm_link)
+        distance = torch.linalg.norm(palms, dim=-1)
         return self.finger_reward() - self.penalty_weight * (0.1 - distance).clamp_min(0)
 
     def progress_reward(self, info):
