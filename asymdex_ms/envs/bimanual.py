@@ -403,8 +403,8 @@ class BimanualEnv(BaseEnv):
         base_p, base_q = (torch.cat(t) for t in zip(*(self.base_pose(role) for role in ROLES)))
         (p, q), blocked = bounded_lead(target_p, target_q, base_p, base_q, *self.max_base_lead)
         if agents[0].tracks_like(agents[1]):
-            root = torch.cat([self._base_joint_target[role] for role in ROLES])
-            per_role = [[t[r] for t in agents[0].track_base(root, p, q)] for r in rows]
+            tracked = agents[0].track_base(torch.cat([self._base_joint_target[role] for role in ROLES]), p, q)
+            per_role = [[t[r] for t in tracked] for r in rows]
         else:
             per_role = [
                 agent.track_base(self._base_joint_target[role], p[r], q[r])
