@@ -226,13 +226,13 @@ def test_both_floating_bases_are_tracked_in_one_call_as_each_alone(env_factory):
     arm = env_factory("TwistLid-v1").unwrapped
     assert not arm.dominant.tracks_like(arm.facilitating) and not agents[0].tracks_like(arm.dominant)
     # a step tracks the Shadow bases in one call, on both hands' rows, and each arm in a call of its own
-    for u, expected in ((u, [2]), (arm, [1, 1])):
-        rows = {agent: [] for agent in (u.dominant, u.facilitating)}
+    for task, expected in ((u, [2]), (arm, [1, 1])):
+        rows = {agent: [] for agent in (task.dominant, task.facilitating)}
         for agent, calls in rows.items():
             track = agent.track_base
             agent.track_base = lambda root, p, q, track=track, calls=calls: calls.append(len(p)) or track(root, p, q)
-        u.reset(seed=0)
-        u.step(torch.zeros(u.action_space.shape))
+        task.reset(seed=0)
+        task.step(torch.zeros(task.action_space.shape))
         assert [n for calls in rows.values() for n in calls] == expected
 
 

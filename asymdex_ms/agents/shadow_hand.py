@@ -107,7 +107,8 @@ class ShadowHand(HandAgent):
         return torch.cat([base_p, floating_base.initial_wrist(base_q)], dim=-1), base_p, base_q
 
     def tracks_like(self, other) -> bool:
-        return isinstance(other, ShadowHand)  # both floating bases: track_base reads only its arguments
+        # two floating bases whose track_base is this one, which reads only its arguments
+        return type(self).track_base is type(other).track_base is ShadowHand.track_base
 
     def track_base(self, root_target, base_p, base_q):
         """Every pose is reachable: the base joint targets are solved from the previous ones (not from the

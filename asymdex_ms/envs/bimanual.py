@@ -393,10 +393,10 @@ class BimanualEnv(BaseEnv):
         return action
 
     def _track_base_targets(self):
-        """Each hand's base target, pulled back to within ``max_base_lead`` of its base, and the root joint
-        targets that track it. Both hands' rows go through one call where they can: the bound always, the tracking
-        where both agents track alike (``HandAgent.tracks_like``), since a call costs its small tensor ops once
-        whatever its rows."""
+        """Set each hand's base target, pulled back to within ``max_base_lead`` of its base, the root joint targets
+        that track it, and where it was blocked or unreachable. Both hands' rows go through one call where they can:
+        the bound always, the tracking where both agents track alike (``HandAgent.tracks_like``), since a call
+        costs its small tensor ops once whatever its rows."""
         n, agents = self.num_envs, [self._role(role) for role in ROLES]
         rows = (slice(0, n), slice(n, 2 * n))  # the roles' rows, dominant first
         target_p, target_q = (torch.cat(t) for t in zip(*(self._base_target[role] for role in ROLES)))

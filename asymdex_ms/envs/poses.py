@@ -1,9 +1,9 @@
 """World poses of a scene's bodies as (p, q) tensors, read the cheapest way for the sim backend.
 
-ManiSkill's ``Actor.pose`` / ``Link.pose`` on the CPU sim builds a ``Pose`` from a list of SAPIEN poses
-(28 us a call), and each ``.p`` / ``.q`` slices it again (6 us); a control step reads some twenty poses. Here
-the CPU sim's bodies are read straight from SAPIEN (6 us), the same float32 values. The GPU sim keeps
-ManiSkill's batched read of its body buffer.
+On the CPU sim, ManiSkill's ``Actor.pose`` / ``Link.pose`` builds a ``Pose`` from a list of SAPIEN poses on
+every read (``obj.pose.p`` and ``obj.pose.q`` build it twice), and a control step reads some twenty poses. Here the
+CPU sim's bodies are read straight from SAPIEN, the same float32 values, at a fifth of the cost (measured under
+"Speed" in the README). The GPU sim keeps ManiSkill's batched read of its body buffer.
 """
 
 import numpy as np
@@ -12,7 +12,8 @@ from mani_skill.utils.structs.link import Link
 
 
 def world_pose(obj) -> tuple:
-    """(p, q) of a ManiSkill ``Actor`` or ``Link``: (N, 3) and (N, 4), one row per SAPIEN body it holds."""
+    """(p, q) of a ManiSkill ``Actor`` or ``Link``: (N, 3) and (N, 4), one row per SAPIEN body it holds (a merged
+    actor holds several); ManiSkill's ``obj.pose`` on the GPU sim."""
     if obj.scene.gpu_sim_enabled:
         pose = obj.pose
         return pose.p, pose.q
