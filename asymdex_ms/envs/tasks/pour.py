@@ -172,10 +172,10 @@ class PourEnv(ArmBimanualEnv):
             for cup, role in ((self.cup_d, "dominant"), (self.cup_f, "facilitating"))
         )
 
-    def _inside(self, role: str) -> torch.Tensor:
-        """(beans, N) whether each bean is within a cup's inner cylinder."""
+    def _inside(self, role: str, beans: torch.Tensor) -> torch.Tensor:
+        """(beans, N) whether each bean (``beans``: (beans, N, 3) world positions) is within a cup's inner
+        cylinder."""
         d, cup = self.cup_dims[role], self.cup_f if role == "facilitating" else self.cup_d
-        beans = world_position(self.bean_view).view(len(self.beans), self.num_envs, 3)
         inv_p, inv_q = se3.pose_inv(*world_pose(cup))
         local = inv_p + se3.quaternion_apply(inv_q.repeat(len(self.beans), 1), beans.reshape(-1, 3)).view_as(beans)
         return (local[..., :2].norm(dim=-1) < d["inner_radius"]) & (local[..., 2].abs() < d["height"] / 2)
@@ -183,7 +183,8 @@ class PourEnv(ArmBimanualEnv):
     def beans_in_facilitating_cup(self) -> torch.Tensor:
         """(N,) beans in the facilitating cup and out of the dominant one: with the small cup dipped into the big
         one, the beans still in it are inside both cylinders and do not count."""
-        return (self._inside("facilitating") & ~self._inside("dominant")).sum(0).int()
+        beans = world_position(self.bean_view).view(len(self.beans), self.num_envs, 3)
+        return (self._inside("facilitating", beans) & ~self._inside("dominant", beans)).sum(0).int()
 
     def evaluate(self):
         rim_d, rim_f = self.rims()
