@@ -283,8 +283,9 @@ def _start_trainer(tmp_path, name, *flags):
 def _wait_for_rows(run_dir, rows, proc):
     progress = run_dir / "progress.csv"
     deadline = time.time() + 300
-    while time.time() < deadline and (not progress.exists() or len(progress.read_text().splitlines()) < rows + 1):
+    while not progress.exists() or len(progress.read_text().splitlines()) < rows + 1:
         assert proc.poll() is None, "the trainer stopped early"
+        assert time.time() < deadline, f"the trainer logged fewer than {rows} updates in 300 s"
         time.sleep(0.2)
 
 

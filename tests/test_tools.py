@@ -1,7 +1,9 @@
 """Video export, the benchmark, and ManiSkill's own tools run on our env ids."""
 
+import importlib.util
 import subprocess
 import sys
+from pathlib import Path
 
 import imageio.v3 as iio
 import numpy as np
@@ -23,6 +25,21 @@ def test_bench_reports_each_space():
     rows = bench.main(bench.Args(steps=5, spaces=["asymdex", "sym"]))
     assert [r["space"] for r in rows] == ["asymdex", "sym"]
     assert all(r["steps_per_s"] > 0 and 0 < r["physx_share"] < 1 and 0 < r["base_tracking_share"] < 1 for r in rows)
+
+
+def test_step_breakdown_replays_the_same_motion_with_our_work_made_free():
+    # 60 random-action steps of BlockInCup-v1 from seed 0 end an episode at step 41: the replay resets there too
+    path = Path(__file__).parents[1] / "baselines" / "step_breakdown.py"
+    spec = importlib.util.spec_from_file_location("step_breakdown", path)
+    step_breakdown = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(step_breakdown)
+    (row,) = step_breakdown.main(step_breakdown.Args(env_ids=["BlockInCup-v1"], steps=60))
+    assert row["same_motion"], row
+    parts = sum(row[f"{name}_ms"] for name in step_breakdown.PARTS)
+    assert all(row[f"{name}_ms"] > 0 for name in step_breakdown.PARTS) and 0 < row["rest_ms"] < row["step_ms"]
+    assert abs(parts + row["rest_ms"] - row["step_ms"]) < 1e-9
+    assert 0 < row["maniskill_own_ms"] < row["step_ms"] - row["physics_ms"]  # our work was made free
+    assert row["physx_share"] < row["ceiling"] < 1
 
 
 def _run(*args, timeout=600):
