@@ -6,7 +6,8 @@ env.step time; 1.0 is the physical limit, everything else is Python: controller,
 observations, reward, evaluation, ManiSkill's own step), and the share spent tracking the hand base
 targets (both hands' ``track_base``: the arms' IK, the Shadow hands' wrist solve). Steps after which
 an episode ended are followed by a reset, which is not timed. ``--busy N`` times each space again with N
-busy-loop processes running beside it, and reports that speed and its ratio to the idle one.
+busy-loop processes running beside it, and reports that speed and its ratio to the idle one, and, as the
+machine's reference, the same ratio for a plain Python loop (what the scheduler leaves any process there).
 """
 
 import contextlib
@@ -59,6 +60,23 @@ def busy_processes(n: int, seconds: float = 3600.0):
         for proc in procs:
             proc.kill()
             proc.join()
+
+
+def _loop_rate(seconds: float) -> float:
+    """Iterations per second of a plain Python loop."""
+    n, end = 0, time.perf_counter() + seconds
+    while time.perf_counter() < end:
+        n += 1
+    return n / seconds
+
+
+def loop_ratio(busy: int, seconds: float = 2.0) -> float:
+    """The speed a plain Python loop keeps beside ``busy`` busy-loop processes, as a ratio to its idle speed: what
+    the machine leaves any process (on 2 cores beside 2 such processes, at most 2/3)."""
+    idle = _loop_rate(seconds)
+    with busy_processes(busy):
+        time.sleep(0.5)  # let them start
+        return _loop_rate(seconds) / idle
 
 
 def _time_steps(env, timers: dict, steps: int, generator: torch.Generator) -> tuple:
@@ -126,11 +144,17 @@ def main(args: Args) -> list:
     if args.busy < 0:
         raise cli.UserError(f"--busy must be 0 or more, got {args.busy}")
     rows = [bench_space(args.env_id, s, args.steps, args.seed, args.busy) for s in args.spaces]
+    if args.busy:
+        reference = loop_ratio(args.busy)
+        for row in rows:
+            row["busy_loop_ratio"] = reference
     busy = f" {'busy steps/s':>13} {'ratio':>6}" if args.busy else ""
     print(f"{'space':<9} {'steps/s':>8} {'PhysX share':>12} {'base tracking':>14}" + busy)
     for r in rows:
         line = f"{r['space']:<9} {r['steps_per_s']:>8.1f} {r['physx_share']:>12.2f} {r['base_tracking_share']:>14.2f}"
         print(line + (f" {r['busy_steps_per_s']:>13.1f} {r['busy_ratio']:>6.2f}" if args.busy else ""))
+    if args.busy:
+        print(f"reference: a plain Python loop keeps {reference:.2f} of its idle speed beside the busy processes")
     if args.json_out:
         with open(args.json_out, "w") as f:
             json.dump(rows, f, indent=1)

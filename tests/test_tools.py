@@ -27,6 +27,13 @@ def test_bench_reports_each_space():
     assert all(r["steps_per_s"] > 0 and 0 < r["physx_share"] < 1 and 0 < r["base_tracking_share"] < 1 for r in rows)
 
 
+def test_bench_beside_busy_processes_reports_the_ratio_and_the_machines_reference(capsys):
+    (row,) = bench.main(bench.Args(steps=5, spaces=["asymdex"], busy=1))
+    assert row["busy"] == 1 and row["busy_steps_per_s"] > 0
+    assert row["busy_ratio"] == row["busy_steps_per_s"] / row["steps_per_s"] and 0 < row["busy_loop_ratio"] < 1.5
+    assert "reference: a plain Python loop keeps" in capsys.readouterr().out
+
+
 def test_step_breakdown_replays_the_same_motion_with_our_work_made_free():
     # 60 random-action steps of BlockInCup-v1 from seed 0 end an episode at step 41: the replay resets there too
     path = Path(__file__).parents[1] / "baselines" / "step_breakdown.py"
