@@ -94,7 +94,7 @@ def _time_steps(env, timers: dict, steps: int, generator: torch.Generator) -> tu
     return steps / total, {name: spent / total for name, spent in timers.items()}
 
 
-def _timed(function, timers: dict, name: str):
+def timed(function, timers: dict, name: str):
     """``function``, adding the seconds spent in each call to ``timers[name]``."""
 
     def timed(*args, **kwargs):
@@ -110,9 +110,9 @@ def bench_space(env_id: str, space: str, steps: int, seed: int, busy: int = 0) -
     env = gym.make(env_id, num_envs=1, space=space, sim_backend="cpu", obs_mode="state")
     u = env.unwrapped
     timers = dict(physics=0.0, base_tracking=0.0)
-    u.scene.step = _timed(u.scene.step, timers, "physics")
+    u.scene.step = timed(u.scene.step, timers, "physics")
     for agent in (u.dominant, u.facilitating):
-        agent.track_base = _timed(agent.track_base, timers, "base_tracking")
+        agent.track_base = timed(agent.track_base, timers, "base_tracking")
     env.reset(seed=seed)
     generator = torch.Generator().manual_seed(seed)
     env.step(torch.zeros(env.action_space.shape))  # warm-up

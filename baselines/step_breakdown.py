@@ -11,10 +11,11 @@ task is stepped twice from the same seed, each time in a fresh env (PhysX keeps 
   step around them, and our action handling).
 - **ManiSkill alone**: the same motion with our per-step work made free. Every step hands ManiSkill's
   ``_step_action`` the joint targets the full run gave it at that step, and the evaluation, observation extras and
-  reward return what they returned at the first step. What is left is ManiSkill's step for these robots, these
-  controllers and this scene. It resets where the full run reset, with that run's generator states. The same
-  targets from the same state give the same physics: the run checks that it ends in the very state the full run
-  ended in (``same_motion``).
+  reward return cached values (made after the warm-up step). What is left is ManiSkill's step for these robots,
+  these controllers and this scene (and our agents' drive-target writes inside its controllers). It resets where
+  the full run reset, with that run's generator states. The same targets from the same state give the same
+  physics: the run checks that it passes through the very sim states of the full run before each reset and at the
+  end (``same_motion``, with the full run's ``resets``).
 
 ``ceiling`` = the full run's PhysX time / (that + ManiSkill's own time outside PhysX): the PhysX share of a control
 path that cost nothing. ``budget_ms_for_half`` = PhysX - ManiSkill's own time: what the rest of a step (the control
@@ -34,7 +35,7 @@ from mani_skill.utils import common
 
 import asymdex_ms  # noqa: F401  (registers the envs)
 from asymdex_ms import cli
-from asymdex_ms.bench import _timed
+from asymdex_ms.bench import timed
 from asymdex_ms.envs import bimanual
 from asymdex_ms.envs.spaces import SPACES
 
@@ -46,9 +47,11 @@ class Args:
     env_ids: list = field(default_factory=lambda: ["Switch-v1"])
     """AsymDex env ids"""
     space: str = "asymdex"
+    """the space to time, of sym, asym, rel, asymdex"""
     steps: int = 300
     """timed control steps per run"""
     seed: int = 0
+    """the episode and random-action seed"""
     json_out: Optional[str] = None
     """also write the rows as JSON to this file"""
 
@@ -57,20 +60,18 @@ def _sim_state(env) -> torch.Tensor:
     return common.flatten_state_dict(env.unwrapped.scene.get_sim_state(), use_torch=True).clone()
 
 
-def _run(env, steps: int, seed: int, timers: dict, replay: dict = None) -> dict:
-    """Step ``env`` with seeded random actions; ends of episodes reset it (untimed). Returns the seconds in
-    ``env.step``, what ManiSkill's ``_step_action`` was handed at each step, the steps after which it reset, the
-    noise generators' states before each reset (ours and torch's global one), and the final sim state. With
-    ``replay`` (a full run's result), each step is that run's step made by ManiSkill alone (``_maniskill_alone``),
-    and it resets where that run did, with our env's own code and that run's generator states."""
+def _run(env, steps: int, seed: int, timers: dict, replay: Optional[dict] = None) -> dict:
+    """Step ``env`` from a seeded reset with seeded random actions; an episode's end resets it (untimed: the timers
+    too). Returns the seconds in ``env.step``, what ManiSkill's ``_step_action`` was handed at each step, the steps
+    after which it reset, the sim state before each reset and at the end, and the generators' states before each
+    reset (ours and torch's global one, which ManiSkill's unseeded resets draw from). With ``replay`` (a full
+    run's result), it resets where that run did, with that run's generator states."""
     u = env.unwrapped
-    stubs = {} if replay is None else _maniskill_alone(env)
     env.reset(seed=seed)
-    vars(u).update(stubs)
     for name in timers:
         timers[name] = 0.0
     generator = torch.Generator().manual_seed(seed)
-    handed, resets, rng_states, total = [], [], [], 0.0
+    handed, resets, states, rng_states, total = [], [], [], [], 0.0
     set_action = u.agent.set_action
     u.agent.set_action = lambda action: (handed.append(action), set_action(action))[1]
     for i in range(steps):
@@ -81,27 +82,27 @@ def _run(env, steps: int, seed: int, timers: dict, replay: dict = None) -> dict:
         _, _, terminated, truncated, _ = env.step(action)
         total += time.perf_counter() - t
         ended = bool((terminated | truncated).any()) if replay is None else i in replay["resets"]
-        if ended:
+        if ended and i < steps - 1:
             resets.append(i)
+            states.append(_sim_state(env))
             rng_states.append((u.get_rng_state(), torch.get_rng_state()))
-            for name in stubs:
-                del vars(u)[name]
             if replay is not None:
-                noise, global_torch = replay["rng_states"][replay["resets"].index(i)]
+                noise, global_torch = replay["rng_states"][len(resets) - 1]
                 u.set_rng_state(noise)
-                torch.set_rng_state(global_torch)  # an unseeded reset draws from torch's global generator
+                torch.set_rng_state(global_torch)
+            timed = dict(timers)
             env.reset()
-            vars(u).update(stubs)
-    for name in stubs:
-        del vars(u)[name]
+            timers.update(timed)
     u.agent.set_action = set_action
-    return dict(seconds=total, handed=handed, resets=resets, rng_states=rng_states, final=_sim_state(env))
+    states.append(_sim_state(env))
+    return dict(seconds=total, handed=handed, resets=resets, states=states, rng_states=rng_states)
 
 
 def _maniskill_alone(env) -> dict:
-    """Stand-ins that make our per-step work free (set on the env while it steps, not while it resets, whose
-    settling uses them): ``_step_action`` hands ManiSkill the recorded joint targets (``handed_action``, set
-    before each step), and evaluation, observation extras and reward return what they return now."""
+    """Stand-ins that make our per-step work free, set on the env for a whole run: ``_step_action`` hands ManiSkill
+    the recorded joint targets (``handed_action``, set before each step; our agents' drive-target writes inside
+    ManiSkill's controllers stay), and evaluation, observation extras and reward return what they return when the
+    stand-ins are made."""
     u = env.unwrapped
     info, zero = u.get_info(), torch.zeros(u.num_envs, device=u.device)
     extra = u._get_obs_extra(info)
@@ -118,12 +119,12 @@ def _timed_env(env_id: str, space: str, seed: int, timers: dict):
     keeps contact caches across resets, so two runs in one env would start from different histories."""
     env = gym.make(env_id, num_envs=1, space=space, sim_backend="cpu", obs_mode="state")
     u = env.unwrapped
-    u.scene.step = _timed(u.scene.step, timers, "physics")
-    u.agent.set_action = _timed(u.agent.set_action, timers, "controllers")
+    u.scene.step = timed(u.scene.step, timers, "physics")
+    u.agent.set_action = timed(u.agent.set_action, timers, "controllers")
     for agent in (u.dominant, u.facilitating):
-        agent.track_base = _timed(agent.track_base, timers, "base_tracking")
+        agent.track_base = timed(agent.track_base, timers, "base_tracking")
     for name in ("get_info", "_get_obs_extra", "compute_normalized_dense_reward"):
-        setattr(u, name, _timed(getattr(u, name), timers, "task"))
+        setattr(u, name, timed(getattr(u, name), timers, "task"))
     env.reset(seed=seed)
     env.step(torch.zeros(env.action_space.shape))
     return env
@@ -132,7 +133,7 @@ def _timed_env(env_id: str, space: str, seed: int, timers: dict):
 def breakdown(env_id: str, space: str, steps: int, seed: int) -> dict:
     timers = dict.fromkeys(PARTS, 0.0)
     split = bimanual.split_relative_command
-    bimanual.split_relative_command = _timed(split, timers, "eq1")
+    bimanual.split_relative_command = timed(split, timers, "eq1")
     try:
         env = _timed_env(env_id, space, seed, timers)
         full = _run(env, steps, seed, timers)
@@ -141,6 +142,7 @@ def breakdown(env_id: str, space: str, steps: int, seed: int) -> dict:
     env.close()
     full_ms = {name: spent / steps * 1e3 for name, spent in timers.items()}
     env = _timed_env(env_id, space, seed, timers)
+    vars(env.unwrapped).update(_maniskill_alone(env))
     alone = _run(env, steps, seed, timers, replay=full)
     env.close()
     physics, maniskill = full_ms["physics"], (alone["seconds"] - timers["physics"]) / steps * 1e3
@@ -157,17 +159,20 @@ def breakdown(env_id: str, space: str, steps: int, seed: int) -> dict:
         maniskill_own_ms=maniskill,
         ceiling=physics / (physics + maniskill),
         budget_ms_for_half=physics - maniskill,
-        same_motion=bool(torch.equal(full["final"], alone["final"])),
+        resets=full["resets"],
+        same_motion=full["resets"] == alone["resets"]
+        and all(torch.equal(a, b) for a, b in zip(full["states"], alone["states"], strict=True)),
     )
 
 
 def main(args: Args) -> list:
     unknown = [e for e in args.env_ids if e not in cli.asymdex_env_ids()]
-    if unknown or args.space not in SPACES or args.steps < 1:
-        raise cli.UserError(
-            f"--env-ids must be of {cli.asymdex_env_ids()} (unknown: {unknown}), --space one of {sorted(SPACES)},"
-            f" --steps at least 1"
-        )
+    if unknown:
+        raise cli.UserError(f"unknown env ids {unknown}; valid: {cli.asymdex_env_ids()}")
+    if args.space not in SPACES:
+        raise cli.UserError(f"unknown space {args.space!r}; valid: {sorted(SPACES)}")
+    if args.steps < 1:
+        raise cli.UserError(f"--steps must be at least 1, got {args.steps}")
     if args.json_out:
         cli.check_writable(args.json_out)
     rows = []

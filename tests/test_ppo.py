@@ -285,7 +285,9 @@ def _wait_for_rows(run_dir, rows, proc):
     deadline = time.time() + 300
     while not progress.exists() or len(progress.read_text().splitlines()) < rows + 1:
         assert proc.poll() is None, "the trainer stopped early"
-        assert time.time() < deadline, f"the trainer logged fewer than {rows} updates in 300 s"
+        if time.time() > deadline:
+            proc.kill()
+            pytest.fail(f"the trainer logged fewer than {rows} updates in 300 s")
         time.sleep(0.2)
 
 
