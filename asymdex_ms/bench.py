@@ -97,13 +97,13 @@ def _time_steps(env, timers: dict, steps: int, generator: torch.Generator) -> tu
 def timed(function, timers: dict, name: str):
     """``function``, adding the seconds spent in each call to ``timers[name]``."""
 
-    def timed(*args, **kwargs):
+    def call(*args, **kwargs):
         t = time.perf_counter()
         result = function(*args, **kwargs)
         timers[name] += time.perf_counter() - t
         return result
 
-    return timed
+    return call
 
 
 def bench_space(env_id: str, space: str, steps: int, seed: int, busy: int = 0) -> dict:

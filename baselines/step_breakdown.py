@@ -90,9 +90,9 @@ def _run(env, steps: int, seed: int, timers: dict, replay: Optional[dict] = None
                 noise, global_torch = replay["rng_states"][len(resets) - 1]
                 u.set_rng_state(noise)
                 torch.set_rng_state(global_torch)
-            timed = dict(timers)
+            before_reset = dict(timers)
             env.reset()
-            timers.update(timed)
+            timers.update(before_reset)
     u.agent.set_action = set_action
     states.append(_sim_state(env))
     return dict(seconds=total, handed=handed, resets=resets, states=states, rng_states=rng_states)
