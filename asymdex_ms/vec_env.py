@@ -90,11 +90,20 @@ def snapshot(env, with_torch_rng: bool) -> Optional[dict]:
     )
 
 
+def _onto(value, device):
+    """``value`` with its tensors on ``device`` (None: as they are): checkpoints load onto the CPU, and a GPU env's
+    step counter must be back on the GPU, where ManiSkill combines it with the step's terminations."""
+    if device is None or not torch.is_tensor(value):
+        return value
+    return value.to(device)
+
+
 def restore(env, state: dict):
     base = env.unwrapped
     (base.set_state_dict if hasattr(base, "set_state_dict") else base.set_state)(state["sim"])
+    device = getattr(base, "device", None)
     for name, value in state["bookkeeping"].items():
-        setattr(base, name, _thaw(value))
+        setattr(base, name, _onto(_thaw(value), device))
     if state.get("env_rng") is not None:
         base.set_rng_state(state["env_rng"])
     for wrapper, steps in zip(_time_limits(env), state["time_limits"]):

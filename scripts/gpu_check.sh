@@ -8,13 +8,19 @@
 #   bash scripts/gpu_check.sh --install-sapien   # on the GPU machine, first call (carry .whl_sapien): into /tmp/site
 #   bash scripts/gpu_check.sh             # on the GPU machine, the next call while it is warm (Python 3.12 with
 #                                         # torch, no registry; carry .whl and .gpu): install .whl/, unpack the
-#                                         # assets, run the check; writes gpu_check.json and gpu_check.log into $OUT
-#                                         # if set, else the current folder. Under 8 minutes on one H100.
+#                                         # assets, run the check; writes gpu_check.json, gpu_check.log and
+#                                         # gpu_check_ppo.log into $OUT if set, else the current folder. The check
+#                                         # keeps to a 400 s budget (its --budget-s), skipping what would start later.
 #   bash scripts/gpu_check.sh --dry-run   # anywhere, no GPU needed: check the plumbing (what --prepare made, its
 #                                         # size against the 64 MiB a device call carries) and run the check itself
 #                                         # on the CPU sim with one env and one task
+#   bash scripts/gpu_check.sh --scan-log LOG JSON   # what the two above do after the check: PhysX prints its
+#                                         # buffer overflows from C++ to the output, so the log is grepped for
+#                                         # "overflow" (any case); the lines go into JSON's physx_overflow_lines and
+#                                         # any line makes the exit status 1
 #
-# A device call carries at most 64 MiB of the working tree, hence two calls.
+# A device call carries at most 64 MiB of the working tree, hence two calls. The exit status is the check's (1 when
+# its JSON lists problems), or 1 when the log has overflow lines.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 MODE=run
@@ -22,8 +28,10 @@ case "${1:-}" in
     --prepare) MODE=prepare ;;
     --dry-run) MODE=dry ;;
     --install-sapien) MODE=sapien ;;
+    --scan-log) MODE=scan; [ $# -eq 3 ] || { echo "usage: bash scripts/gpu_check.sh --scan-log LOG JSON" >&2; exit 2; } ;;
     "") ;;
-    *) echo "usage: bash scripts/gpu_check.sh [--prepare | --dry-run | --install-sapien]" >&2; exit 2 ;;
+    *) echo "usage: bash scripts/gpu_check.sh [--prepare | --dry-run | --install-sapien | --scan-log LOG JSON]" >&2
+       exit 2 ;;
 esac
 say() { echo "[gpu_check] $*"; }
 LIMIT_MB=64
@@ -93,6 +101,34 @@ check_size() {  # each call's load: the tracked files plus what it carries
     [ "$first" -lt "$LIMIT_MB" ] && [ "$second" -lt "$LIMIT_MB" ] || { say "ERROR: over the ${LIMIT_MB} MiB a call carries"; exit 1; }
 }
 
+scan_log() {  # scan_log LOG JSON: PhysX's overflow lines (from C++, so only in the log) into JSON; 1 if any
+    "${PY:-python3}" - "$1" "$2" <<'EOF'
+import json, sys
+log, path = sys.argv[1:]
+with open(log, errors="replace") as f:
+    lines = [line.rstrip("\n") for line in f if "overflow" in line.lower()]
+try:
+    with open(path) as f:
+        result = json.load(f)
+except (OSError, ValueError):
+    result = {}
+result["physx_overflow_lines"] = lines
+with open(path, "w") as f:
+    json.dump(result, f, indent=1)
+EOF
+    local lines; lines=$(grep -i overflow "$1" || true)
+    if [ -n "$lines" ]; then
+        say "ERROR: $(echo "$lines" | wc -l) lines of $1 report a buffer overflow (PhysX's GPU memory config is too small):"
+        echo "$lines" | head -20
+        return 1
+    fi
+    say "$1: no PhysX buffer messages"
+}
+
+if [ "$MODE" = scan ]; then
+    scan_log "$2" "$3"
+    exit $?
+fi
 if [ "$MODE" = prepare ]; then
     prepare
     exit 0
@@ -106,8 +142,12 @@ if [ "$MODE" = dry ]; then
     fi
     say "would run: python -m asymdex_ms.gpu_check --out \${OUT:-.}/gpu_check.json (1024 envs, physx_cuda)"
     PY=${PY:-.venv/bin/python}
-    "$PY" -m asymdex_ms.gpu_check --dry-run --tasks BlockInCup-v1 --out "${OUT:-/tmp}/gpu_check_dry.json"
-    exit 0
+    DEST=${OUT:-/tmp}
+    status=0
+    "$PY" -m asymdex_ms.gpu_check --dry-run --tasks BlockInCup-v1 --out "$DEST/gpu_check_dry.json" 2>&1 \
+        | tee "$DEST/gpu_check_dry.log" || status=$?
+    scan_log "$DEST/gpu_check_dry.log" "$DEST/gpu_check_dry.json" || status=1
+    exit $status
 fi
 # --- on the GPU machine ----------------------------------------------------------------------------------------
 if [ "$MODE" = sapien ]; then
@@ -126,4 +166,7 @@ fi
 export VK_DRIVER_FILES=${VK_DRIVER_FILES:-/usr/local/nvidia/share/vulkan/icd.d/nvidia_icd.json}
 DEST=${OUT:-.}
 python3 -m asymdex_ms.assets | tail -3  # rebuilds only the arm+hand URDFs, which name mani-skill's path
-python3 -m asymdex_ms.gpu_check --out "$DEST/gpu_check.json" 2>&1 | tee "$DEST/gpu_check.log"
+status=0
+python3 -m asymdex_ms.gpu_check --out "$DEST/gpu_check.json" 2>&1 | tee "$DEST/gpu_check.log" || status=$?
+PY=python3 scan_log "$DEST/gpu_check.log" "$DEST/gpu_check.json" || status=1
+exit $status

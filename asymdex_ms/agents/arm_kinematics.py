@@ -17,6 +17,8 @@ from sapien.wrapper.pinocchio_model import PinocchioModel  # None where SAPIEN h
 
 from asymdex_ms.envs import se3
 
+_EYE6 = torch.eye(6)
+
 
 def _urdf_origin(joint) -> np.ndarray:
     """4x4 pose of a URDF joint's <origin> (rpy: R = Rz(yaw) Ry(pitch) Rx(roll))."""
@@ -107,7 +109,7 @@ class ArmChain:
         ``iters`` steps of damped least squares, clamped to the joint limits.
 
         An env stops once its tip is within ``tolerance`` (m, rad) of its target, so its result does not depend on
-        the other envs of the batch; the loop ends when every env has stopped. A target moves little in one
+        the other envs of the batch. A target moves little in one
         control step, so from the previous step's joint targets one step usually suffices.
         Returns the joint values, the tip pose (p, R) they reach, and its position (m) and rotation (rad) errors.
         """
@@ -116,8 +118,10 @@ class ArmChain:
         return self._solve_batched(q, target_p, target_R, iters, tolerance, damping)
 
     def _solve_batched(self, q, target_p, target_R, iters: int, tolerance: tuple, damping: float):
-        """``solve`` in torch ops over the batch."""
-        eye = torch.eye(6, device=q.device)
+        """``solve`` in torch ops over the batch: always ``iters`` steps, each env's frozen once it is within
+        ``tolerance``, since asking whether every env has stopped would make the host wait for the GPU (and at
+        thousands of envs, some env always moves)."""
+        eye = se3.on(_EYE6, q)
         for i in range(iters + 1):
             p, R, axes, points = self.forward(q)
             # the rotation error: sin(angle) * axis from the skew part, cos(angle) from the trace
@@ -126,11 +130,13 @@ class ArmChain:
             err = torch.cat([target_p - p, spin], -1)
             position_error = err[:, :3].norm(dim=-1)
             rotation_error = torch.atan2(spin.norm(dim=-1), 0.5 * (E.diagonal(dim1=1, dim2=2).sum(-1) - 1))
-            moving = (position_error >= tolerance[0]) | (rotation_error >= tolerance[1])
-            if i == iters or not moving.any():
+            if i == iters:
                 return q, p, R, position_error, rotation_error
+            moving = (position_error >= tolerance[0]) | (rotation_error >= tolerance[1])
             J = self.jacobian(p, axes, points)
-            dq = J.transpose(1, 2) @ torch.linalg.solve(J @ J.transpose(1, 2) + damping**2 * eye, err.unsqueeze(-1))
+            # J J^T + damping^2 I is positive definite: solve_ex skips the error check that would wait for the GPU
+            step, _ = torch.linalg.solve_ex(J @ J.transpose(1, 2) + damping**2 * eye, err.unsqueeze(-1))
+            dq = J.transpose(1, 2) @ step
             stepped = torch.maximum(torch.minimum(q + dq.squeeze(-1), self.upper), self.lower)
             q = torch.where(moving.unsqueeze(-1), stepped, q)
 

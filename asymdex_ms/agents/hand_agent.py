@@ -172,9 +172,10 @@ class HandAgent(BaseAgent):
         qpos[:, self.hand_qpos_index] = hand_qpos
         return qpos
 
-    def root_qpos_for_start(self, start) -> tuple:
+    def root_qpos_for_start(self, start, env_idx: torch.Tensor = None) -> tuple:
         """(root joint values, base p, base q) for a value sampled from the task's start distribution for this
-        hand (`HandStart` for a floating hand: a base pose; `ArmStart` for an arm: joint angles)."""
+        hand (`HandStart` for a floating hand: a base pose; `ArmStart` for an arm: joint angles), one row per
+        env of ``env_idx`` (default: every env)."""
         raise NotImplementedError
 
     def track_base(self, root_target, base_p, base_q) -> tuple:

@@ -65,16 +65,19 @@ class KinovaGen3Hand(HandAgent):
         velocity = torch.tensor([float(ACTUATOR_LIMITS[j][1]) for j in ARM_JOINTS], device=self.device)
         self.max_step = velocity / self._control_freq  # rad per control step
 
-    def _root_frame(self):
-        return world_pose(self.robot.root)
+    def _root_frame(self, env_idx: torch.Tensor = None):
+        """The arm root's world pose (p, q): every env's rows, or those of ``env_idx``."""
+        p, q = world_pose(self.robot.root)
+        return (p, q) if env_idx is None else (p[env_idx], q[env_idx])
 
-    def base_pose(self, arm_q: torch.Tensor):
-        """World pose (p, q) of the hand base for arm joint values (N, 7)."""
-        return se3.pose_mul(*self._root_frame(), *self.chain.pose(arm_q))
+    def base_pose(self, arm_q: torch.Tensor, env_idx: torch.Tensor = None):
+        """World pose (p, q) of the hand base for arm joint values: (N, 7) for every env, or one row per
+        ``env_idx``."""
+        return se3.pose_mul(*self._root_frame(env_idx), *self.chain.pose(arm_q))
 
-    def root_qpos_for_start(self, start):
+    def root_qpos_for_start(self, start, env_idx: torch.Tensor = None):
         arm_q = start.to(self.device).clone()
-        return (arm_q, *self.base_pose(arm_q))
+        return (arm_q, *self.base_pose(arm_q, env_idx))
 
     def track_base(self, root_target, base_p, base_q):
         p, q = se3.pose_mul(*se3.pose_inv(*self._root_frame()), base_p, base_q)
@@ -87,7 +90,7 @@ class KinovaGen3Hand(HandAgent):
         # the hand away from its target, 0.7 m in 40 steps in Pour-v1, at every joint's limit.
         step = goal - root_target
         arm_q = root_target + step * (self.max_step / step.abs().clamp_min(1e-9)).amin(-1, keepdim=True).clamp(max=1.0)
-        if unreachable.any():
+        if se3.maybe_any(unreachable):
             reached_q = se3.axis_angle_to_quaternion(se3.rotation_vector(reached_R))
             reached_p, reached_q = se3.pose_mul(*self._root_frame(), reached_p, reached_q)
             keep = ~unreachable.unsqueeze(-1)

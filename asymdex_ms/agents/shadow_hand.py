@@ -102,7 +102,7 @@ class ShadowHand(HandAgent):
             return self.root_translation_gains if joint in self.root_joint_names[:3] else self.root_rotation_gains
         return self.wrist_gains if joint.startswith("WR") else self.finger_gains
 
-    def root_qpos_for_start(self, start):
+    def root_qpos_for_start(self, start, env_idx: torch.Tensor = None):
         base_p, base_q = start
         return torch.cat([base_p, floating_base.initial_wrist(base_q)], dim=-1), base_p, base_q
 

@@ -29,6 +29,7 @@ class ArmBimanualEnv(BimanualEnv):
     SUPPORTED_ROBOTS = [(DOMINANT_ARM, uid) for uid in FACILITATING_HANDS.values()]
     table_starts: dict = {}  # the tabletop start (Sec. 4.4) is the Shadow tasks'
     robot_poses = (sapien.Pose(p=[0.0, 0.15, 0.6]), sapien.Pose(p=[0.0, -0.15, 0.6]))
+    build_poses = None  # the arms are built where they stand, upright (all joints at 0), clear of everything
     base_rotation_scale = 0.02  # rad per unit action and step
     obs_joint_velocities = False
     obs_previous_action = False

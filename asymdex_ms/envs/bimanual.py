@@ -94,6 +94,15 @@ class BimanualEnv(BaseEnv):
     # Where the two robots' roots stand (arms); floating hands have their roots at the world origin, so
     # their base joints read directly as world coordinates.
     robot_poses = (sapien.Pose(), sapien.Pose())
+    # Where the robots stand while the scene is built, when the GPU sim's initialisation steps it once: apart from
+    # each other, the ground and the objects (two floating hands at the origin overlap, and overlaps at that step
+    # overflow PhysX's GPU buffers). ManiSkill moves them to ``robot_poses`` right after; None: ``robot_poses``.
+    build_poses = (sapien.Pose(p=[-1.0, 0.5, 1.5]), sapien.Pose(p=[-1.0, -0.5, 1.5]))
+    # The GPU sim's contact buffers, sized once for all envs: contact points per env (patches: half as many). At
+    # least twice the most that one env of the task makes in a physics step on the CPU sim, under its solution and
+    # random actions (``baselines/contacts_per_env.py``), as a power of two: Switch-v1 and TwistLid-v1 make up to
+    # 65 and 122, BottleCap-v1 200; tasks with more set their own.
+    gpu_contacts_per_env = 1024
     hand_starts: dict  # role -> HandStart (floating hand) or ArmStart (arm): where each hand starts an episode
     grasp_seeds: dict  # role -> GraspSeed for the roles that hold their object at reset (see grasps.py)
     # Appendix C's reward: a1 R_hand_distance + a2 R_progress - a3 |a|^2 + a4 success
@@ -165,10 +174,15 @@ class BimanualEnv(BaseEnv):
     @property
     def _default_sim_config(self):
         # 120 Hz physics, 60 Hz control: Bi-DexHands' rates for its Shadow-hand tasks.
+        contacts = self.num_envs * self.gpu_contacts_per_env
         return SimConfig(
             sim_freq=120,
             control_freq=60,
-            gpu_memory_config=GPUMemoryConfig(max_rigid_contact_count=2**22, max_rigid_patch_count=2**20),
+            gpu_memory_config=GPUMemoryConfig(
+                max_rigid_contact_count=max(2**19, contacts),
+                max_rigid_patch_count=max(2**18, contacts // 2),
+                found_lost_pairs_capacity=2**26,  # as ManiSkill's in-hand rotation task, for thousands of envs
+            ),
         )
 
     @property
@@ -217,7 +231,9 @@ class BimanualEnv(BaseEnv):
 
     # ------------------------------------------------------------------ loading
     def _load_agent(self, options: dict):
-        super()._load_agent(options, list(self.robot_poses))
+        super()._load_agent(options, list(self.build_poses or self.robot_poses))
+        for agent, pose in zip(self.agent.agents, self.robot_poses):
+            agent.robot.initial_pose = Pose.create(pose)  # where ManiSkill puts them once the sim is set up
         self._configure_phase()
 
     def _configure_phase(self):
@@ -226,6 +242,7 @@ class BimanualEnv(BaseEnv):
 
     def _load_scene(self, options: dict):
         self.ground = build_ground(self.scene)
+        self._contact_queries = {}  # the GPU sim's contact queries of this scene (``pairwise_contact_forces``)
         self._allocate_targets()
         self.grasps = load_grasps(self.grasp_name, self.grasp_seeds, self.open_qpos, self.grasp_command)
         # where each start grasp holds its object in the hand base frame, for ``slip``
@@ -247,7 +264,8 @@ class BimanualEnv(BaseEnv):
     def _initialize_episode(self, env_idx: torch.Tensor, options: dict):
         with torch.device(self.device):
             for role in ROLES:
-                root, p, q = self._role(role).root_qpos_for_start(self.hand_starts[role].sample(len(env_idx)))
+                start = self.hand_starts[role].sample(len(env_idx))
+                root, p, q = self._role(role).root_qpos_for_start(start, env_idx)
                 self.place_base(role, env_idx, root, p, q)
                 self._unreachable[role][env_idx] = False
                 self._blocked[role][env_idx] = False
@@ -334,14 +352,19 @@ class BimanualEnv(BaseEnv):
             raise ValueError(
                 f"the action must be an array of shape {takes} ({where}); got {type(action).__name__}: {error}"
             ) from None
-        action = action.to(device=self.device, dtype=torch.float32)
         if tuple(action.shape) == (d,) and n == 1:
             action = action.unsqueeze(0)
         if tuple(action.shape) != (n, d):
             raise ValueError(f"action has shape {tuple(action.shape)}; {where} with num_envs={n} takes {takes}")
+        self._refuse_nan(action)  # before the copy to the sim device
+        return action.to(device=self.device, dtype=torch.float32)
+
+    @staticmethod
+    def _refuse_nan(action: torch.Tensor):
+        """A ValueError if the action holds a NaN. An action from the host is checked there, without waiting for the
+        GPU; one already on the GPU makes the host wait for this one reduction (the GPU check measures its cost)."""
         if torch.isnan(action).any():
             raise ValueError("action contains NaN")
-        return action
 
     def _step_action(self, action):
         if action is None:  # ManiSkill's step without action: the drives keep their targets, time goes on
@@ -742,6 +765,31 @@ class BimanualEnv(BaseEnv):
         """(N,) how far (m) a role's object has moved in its hand from the place its start grasp holds it."""
         return torch.linalg.norm(self.object_in_hand(role)[:, :3] - self._grasp_place[role], dim=-1)
 
+    def pairwise_contact_forces(self, pairs: list) -> torch.Tensor:
+        """(N, P, 3) contact forces (N) between each of P pairs of bodies (actors or links) in the last physics step,
+        in one query: ManiSkill's ``scene.get_pairwise_contact_forces`` makes a query a pair on the GPU sim (and
+        reads every contact of the scene a pair on the CPU sim)."""
+        px = self.scene.px
+        if self.scene.gpu_sim_enabled:
+            key = tuple((a.name, b.name) for a, b in pairs)
+            if key not in self._contact_queries:  # pair-major: pair k of env i is row k * N + i
+                bodies = [body_pair for a, b in pairs for body_pair in zip(a._bodies, b._bodies)]
+                self._contact_queries[key] = px.gpu_create_contact_pair_impulse_query(bodies)
+            query = self._contact_queries[key]
+            px.gpu_query_contact_pair_impulses(query)
+            impulses = query.cuda_impulses.torch().clone().view(len(pairs), self.num_envs, 3).transpose(0, 1)
+        else:
+            contacts = px.get_contacts()
+            impulses = torch.from_numpy(
+                np.stack(
+                    [
+                        sapien_utils.get_pairwise_contact_impulse(contacts, a._bodies[0].entity, b._bodies[0].entity)
+                        for a, b in pairs
+                    ]
+                ).astype(np.float32)
+            )[None]
+        return impulses / px.timestep
+
     def held_object_fell(self) -> torch.Tensor:
         return (world_position(self.dominant_object)[:, 2] < self.fall_height) | (
             world_position(self.facilitating_object)[:, 2] < self.fall_height
@@ -774,7 +822,7 @@ def bounded_lead(p, q, base_p, base_q, max_p: float, max_r: float):
     turn = se3.rotation_error(q, base_q)  # world rotation vector from the base to the target
     angle = turn.norm(dim=-1, keepdim=True)
     blocked = ((distance > max_p) | (angle > max_r)).squeeze(-1)
-    if not blocked.any():
+    if not se3.maybe_any(blocked):
         return (p, q), blocked
     p = torch.where(distance > max_p, base_p + lead * (max_p / distance.clamp_min(max_p)), p)
     bounded_q = se3.quaternion_multiply(se3.axis_angle_to_quaternion(turn * (max_r / angle.clamp_min(max_r))), base_q)
@@ -784,8 +832,7 @@ def bounded_lead(p, q, base_p, base_q, max_p: float, max_r: float):
 def world_point(obj, local) -> torch.Tensor:
     """(N, 3) world position of a point given in an object's frame (e.g. a cup's mouth)."""
     p, q = world_pose(obj)
-    local = torch.as_tensor(local, dtype=torch.float32, device=p.device).expand(len(p), -1)
-    return p + se3.quaternion_apply(q, local)
+    return p + se3.quaternion_apply(q, se3.constant(local, p).expand(len(p), -1))
 
 
 def hand_orientation(fingers, palm) -> torch.Tensor:

@@ -62,6 +62,26 @@ def on(constant: torch.Tensor, like: torch.Tensor, dtype=None) -> torch.Tensor:
     return _COPIES[key]
 
 
+def constant(values, like: torch.Tensor) -> torch.Tensor:
+    """Fixed numbers (a sequence, or nested sequences) as a tensor on ``like``'s device and dtype, made there once:
+    a tensor built from a Python list is copied to the GPU on every call."""
+    key = (_frozen(values), like.device, like.dtype)
+    if key not in _COPIES:
+        _COPIES[key] = torch.tensor(values, dtype=like.dtype, device=like.device)
+    return _COPIES[key]
+
+
+def _frozen(values):
+    return tuple(map(_frozen, values)) if isinstance(values, (list, tuple)) else float(values)
+
+
+def maybe_any(mask: torch.Tensor) -> bool:
+    """``mask.any()`` on the CPU, where asking is free; True on the GPU without asking, which would make the host
+    wait for the GPU. A branch it guards skips work on the CPU sim and always runs, as a ``torch.where``, on the
+    GPU sim."""
+    return mask.is_cuda or bool(mask.any())
+
+
 def quaternion_multiply(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
     left = (a @ on(_H, a).view(4, 16)).view(-1, 4, 4)  # sum_i a_i H[i]
     return (b.unsqueeze(1) @ left).squeeze(1)
@@ -103,7 +123,7 @@ def rotation_vector(R: torch.Tensor) -> torch.Tensor:
     angle = torch.atan2(s, cos)
     axis = v / s.clamp_min(1e-12)
     near_pi = cos < -0.9
-    if R.is_cuda or near_pi.any():  # (on the GPU without asking, which would wait for it)
+    if maybe_any(near_pi):
         axis = torch.where(near_pi, _axis_near_pi(R, cos, v), axis)
     return torch.where((s < 1e-7) & (cos > 0), v, axis * angle)
 

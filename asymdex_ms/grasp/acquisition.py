@@ -74,7 +74,7 @@ def lift_pose(start: tuple, goal_p: torch.Tensor, turn: torch.Tensor, correction
     in a straight line while turning (smoothstep timing in each part)."""
     p0, q0 = start
     step = step.float().unsqueeze(-1)
-    up = torch.tensor([0.0, 0.0, LIFT_CLEARANCE], device=p0.device)
+    up = se3.constant([0.0, 0.0, LIFT_CLEARANCE], p0)
     rise = _smoothstep((step - CLOSE_STEPS) / RISE_STEPS)
     carry = _smoothstep((step - CLOSE_STEPS - RISE_STEPS) / CARRY_STEPS)
     p = p0 + rise * up + carry * (goal_p - p0 - up)

@@ -129,7 +129,8 @@ class Acquisition:
                 fingers = self.pregrasps[role].fingers
                 obj_p, obj_q = env.table_starts[role].sample(b, env.table_top)
                 place_at_rest(env.held_object(role), Pose.create_from_pq(obj_p, obj_q))
-                root, p, q = getattr(env, role).root_qpos_for_start(self._pregrasp_base(role, obj_p, obj_q))
+                pregrasp = self._pregrasp_base(role, obj_p, obj_q)
+                root, p, q = getattr(env, role).root_qpos_for_start(pregrasp, env_idx)
                 env.place_base(role, env_idx, root, p, q)
                 env.set_hand(role, env_idx, {**env.open_qpos[role], **fingers}, fingers)
                 goal_p, goal_q = self._lift_goal(role, *env.hand_starts[role].sample(b))
@@ -240,10 +241,10 @@ class Acquisition:
         """Appendix B's R_rel_pos + R_rel_rot, summed over the grasping hands. The directions u: the hand base's
         z axis, and the object axis that coincided with it when the grasp started."""
         env, total = self.env, 0.0
-        z = torch.tensor([0.0, 0.0, 1.0], device=env.device).expand(env.num_envs, -1)
         for role in self.grasp_roles:
             i = ROLES.index(role)
             now, start = env.object_in_hand(role), self._object_in_hand_start[:, i]
+            z = se3.constant([0.0, 0.0, 1.0], now).expand(env.num_envs, -1)
             u_hand = se3.quaternion_apply(env.base_pose(role)[1], z)
             # the hand's z in the object frame at the start, seen in the world now
             u_in_object = se3.quaternion_apply(se3.quaternion_invert(start[:, 3:]), z)

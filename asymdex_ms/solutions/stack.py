@@ -35,7 +35,7 @@ class StackSolution:
         u = env.unwrapped
         cup = in_frame(u.cup_f.pose, u.cup_d.pose.p)
         velocity, self.last = cup - self.last, cup
-        up = torch.tensor([[0.0, 0.0, 1.0]], device=u.device).expand_as(cup)
+        up = se3.constant([[0.0, 0.0, 1.0]], cup).expand_as(cup)
         axis = in_frame(u.cup_f.pose, u.cup_d.pose.p + se3.quaternion_apply(u.cup_d.pose.q, up)) - cup  # its axis
         spin = torch.linalg.cross(axis, up)
         angle = torch.atan2(spin.norm(dim=-1), (axis * up).sum(-1))

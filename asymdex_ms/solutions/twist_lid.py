@@ -92,7 +92,7 @@ class TwistLidSolution:
         fingertip is DEPTH below the lid's top; each stroke phase lasts its STROKE_STEPS."""
         self.since += 1
         aligned = aligning & (((position_error < 0.005) & (rotation_error < 0.05)) | (self.since > 120))
-        press_height = torch.tensor([0.0, 0.0, STANDOFF + DEPTH], device=aligned_base.device)
+        press_height = se3.constant([0.0, 0.0, STANDOFF + DEPTH], aligned_base)
         self.base_goal = torch.where(aligned[:, None], aligned_base - press_height, self.base_goal)
         done = aligned | (~aligning & (self.since >= self.stroke_steps[self.phase]))
         self.phase = torch.where(done, torch.where(self.phase == LIFT, RETURN, self.phase + 1), self.phase)

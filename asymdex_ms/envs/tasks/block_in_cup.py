@@ -70,6 +70,7 @@ class BlockInCupEnv(BimanualEnv):
     cup_dims = SHADOW_CUP
     object_density = 500.0
     success_distance = 0.035
+    gpu_contacts_per_env = 2048  # up to 558 contact points an env (756 on the arms): the cup's convex parts
     hand_starts = dict(
         dominant=HandStart(low=(0.3, -0.2, 0.7), high=(0.7, 0.0, 1.1), q=DOMINANT_NOMINAL_Q, roll=1.57),
         facilitating=CUP_UPRIGHT_START,

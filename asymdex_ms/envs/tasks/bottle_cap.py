@@ -2,6 +2,7 @@ import sapien
 import torch
 from mani_skill.utils.registration import register_env
 
+from asymdex_ms.envs import se3
 from asymdex_ms.envs.bimanual import BimanualEnv, HandStart, hand_orientation, world_point
 from asymdex_ms.envs.building import seat_with_detent
 from asymdex_ms.envs.poses import world_position
@@ -131,19 +132,15 @@ class BottleCapEnv(BimanualEnv):
     def cap_held(self) -> torch.Tensor:
         """Whether two or more of the dominant hand's fingers touch the cap, each with more than ``held_force``."""
         links = self.dominant.robot.links_map
-        touching = torch.zeros(self.num_envs, dtype=torch.long, device=self.device)
-        for finger in self.fingers:
-            force = sum(
-                self.scene.get_pairwise_contact_forces(links[f"{finger}{part}"], self.cap).norm(dim=-1)
-                for part in ("proximal", "middle", "distal")
-            )
-            touching += (force > self.held_force).long()
-        return touching >= 2
+        parts = [links[f"{finger}{part}"] for finger in self.fingers for part in ("proximal", "middle", "distal")]
+        force = self.pairwise_contact_forces([(link, self.cap) for link in parts]).norm(dim=-1)  # (N, 15)
+        per_finger = force.view(self.num_envs, len(self.fingers), 3).sum(-1)
+        return (per_finger > self.held_force).sum(-1) >= 2
 
     def evaluate(self):
         off_seat = torch.linalg.norm(world_position(self.cap) - self.bottle_top(), dim=-1)
         off = off_seat >= self.success_distance
-        held = self.cap_held() if off.any() else torch.zeros_like(off)  # the contact queries only when it counts
+        held = self.cap_held() if se3.maybe_any(off) else torch.zeros_like(off)  # the contacts only when it counts
         return dict(success=off & held, fail=self.held_object_fell(), cap_off_seat=off_seat, cap_held=held)
 
     def hand_distance_reward(self, info):

@@ -77,6 +77,7 @@ class PourEnv(ArmBimanualEnv):
     upright_cos = 0.9
     default_alpha = 1.0  # see the docstring
     poured_share = 0.5  # of the beans, in the facilitating cup for success
+    gpu_contacts_per_env = 8192  # up to 2276 contact points an env: the beans in the cups
     # the facilitating arm at the origin facing +x, the dominant one 1.45 m ahead of it facing -x
     robot_poses = (sapien.Pose(p=[1.45, -0.18, 0.6], q=[0.0, 0.0, 0.0, 1.0]), sapien.Pose(p=[0.0, -0.15, 0.6]))
     camera_look_at = ([0.7, -0.95, 1.3], [0.7, -0.12, 0.95])  # from the side: the arms face each other in x
@@ -189,9 +190,8 @@ class PourEnv(ArmBimanualEnv):
     def evaluate(self):
         rim_d, rim_f = self.rims()
         distance = torch.linalg.norm(rim_d - rim_f, dim=-1)
-        upright = se3.quaternion_apply(
-            world_pose(self.cup_f)[1], torch.tensor([0.0, 0.0, 1.0], device=self.device).expand(self.num_envs, -1)
-        )[:, 2]
+        cup_q = world_pose(self.cup_f)[1]
+        upright = se3.quaternion_apply(cup_q, se3.constant([0.0, 0.0, 1.0], cup_q).expand(self.num_envs, -1))[:, 2]
         poured = self.beans_in_facilitating_cup()
         return dict(
             success=(distance < self.rim_distance)

@@ -56,6 +56,7 @@ class StackEnv(BimanualEnv):
     )
     object_density = 500.0
     success_distance = 0.02
+    gpu_contacts_per_env = 4096  # up to 1349 contact points an env: two cups of convex parts nested
     camera_look_at = ([1.4, -0.1, 1.15], [0.74, 0.2, 0.8])
     hand_starts = dict(
         dominant=HandStart(low=(0.3, -0.2, 0.7), high=(0.7, 0.0, 1.1), q=FINGERS_X_PALM_DOWN, roll=1.57),

@@ -125,8 +125,8 @@ class TwistLidEnv(ArmBimanualEnv):
         self._lid_previous = angle
 
     def evaluate(self):
-        up = torch.tensor([0.0, 0.0, 1.0], device=self.device).expand(self.num_envs, -1)
         jar_p, jar_q = world_pose(self.jar)
+        up = se3.constant([0.0, 0.0, 1.0], jar_q).expand(self.num_envs, -1)
         return dict(
             success=self.lid_turned > self.success_angle,
             fail=jar_p[:, 2] < self.fall_height,
