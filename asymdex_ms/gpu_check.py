@@ -18,12 +18,13 @@ skipped and reported, so the JSON is always written. For every task, on ManiSkil
   zero-action steps with the hands still: the held objects must move (slip, fall) clearly more at 0.05;
 - drift: 4 GPU envs against the CPU sim over 20 steps of the same actions from the same state (randomization off,
   since the two sims draw their noise from different generators);
-- once every task has had the stages above: speed at 4096 envs on BlockInCup-v1 and BlockInCupArm-v1 only (a
-  Shadow-hand task and an arm task), and at the PPO stage's 2048 on BlockInCup-v1, for ``ppo_to_env_ratio``, each
-  in an env of its own;
+- speed at 4096 envs on BlockInCup-v1 and BlockInCupArm-v1 only (a Shadow-hand task and an arm task), and at the
+  PPO stage's 2048 on BlockInCup-v1, for ``ppo_to_env_ratio``, each in an env of its own;
 
-the JSON records each task's ``gpu_memory_config`` (PhysX's buffers, sized per env by the task). Then
-``python -m asymdex_ms.ppo`` on BlockInCup-v1 with 2048 envs: its log goes to ``gpu_check_ppo.log`` beside the JSON;
+the JSON records each task's ``gpu_memory_config`` (PhysX's buffers, sized per env by the task). What the goals are
+measured on runs first: BlockInCup-v1's stages and sizes, then ``python -m asymdex_ms.ppo`` on BlockInCup-v1 with
+2048 envs (skipped if the budget cannot leave it the time it needs), then BlockInCupArm-v1, then the other tasks.
+The PPO run's log goes to ``gpu_check_ppo.log`` beside the JSON;
 once its first update is logged it trains ``--ppo-seconds`` (45) more and is stopped by SIGTERM; a trainer that dies
 first is reported at once with its log's tail. PPO's env steps/s over the env-only steps/s at the same size is
 ``ppo_to_env_ratio``.
@@ -366,7 +367,7 @@ def ppo_run(sizes: Sizes, log: Path, seconds_left: float) -> dict:
         if sizes.backend == "physx_cpu":
             cmd += ["--sim-backend", "cpu", "--num-envs", "1", "--num-steps", "8", "--total-timesteps", "24"]
         else:
-            cmd += ["--sim-backend", "gpu", "--num-envs", str(sizes.ppo_envs)]
+            cmd += ["--sim-backend", "gpu", "--num-envs", str(sizes.ppo_envs), "--env-kwargs", "render_backend", "none"]
         progress = Path(runs) / "gpu" / "progress.csv"
         out = dict(command=" ".join(cmd[1:]), log=str(log))
         started = time.perf_counter()
@@ -409,13 +410,17 @@ def ppo_run(sizes: Sizes, log: Path, seconds_left: float) -> dict:
         first_update_steps_per_s=per_update[0] if per_update else 0.0,
         env_steps_per_s=len(steady) / sum(1 / s for s in steady) if steady else 0.0,
         last_return=rows[-1]["return"] if rows else None,
-        overflow_lines=[line for line in _tail(log, 10**7).splitlines() if "overflow" in line.lower()],
+        overflow_lines=[line for line in log.read_text(errors="replace").splitlines() if "overflow" in line.lower()],
         log_tail=_tail(log),
     )
     return out
 
 
 # ---------------------------------------------------------------------------------------------------- the run
+def _error(error: Exception) -> dict:
+    return dict(error=type(error).__name__, message=str(error)[-2000:], traceback=traceback.format_exc()[-3000:])
+
+
 class Report:
     """The results so far, written after every stage; stages run through ``run``."""
 
@@ -442,16 +447,17 @@ class Report:
             self.problem(f"{where} {name}: skipped ({row[name]['skipped']})")
             self.save()
             return None
-        t = time.perf_counter()
+        t, line = time.perf_counter(), None
         try:
             row[name] = fn()
-            line = summary(row[name])
         except Exception as error:  # recorded; the check goes on
-            row[name] = dict(
-                error=type(error).__name__, message=str(error)[-2000:], traceback=traceback.format_exc()[-3000:]
-            )
+            row[name] = _error(error)
             self.problem(f"{where} {name}: {type(error).__name__}: {' '.join(str(error).split())[:300]}")
-            line = None
+        else:
+            try:
+                line = summary(row[name])
+            except Exception as error:  # a summary that fails keeps its measurement
+                self.problem(f"{where} {name}: its summary failed: {type(error).__name__}: {error}")
         row.setdefault("stage_seconds", {})[name] = time.perf_counter() - t
         if line is not None:
             print(f"[gpu_check] {where} {name}: {line} ({row['stage_seconds'][name]:.1f} s)", flush=True)
@@ -500,7 +506,7 @@ def _task_problems(report: Report, env_id: str, row: dict):
         report.problem(f"{env_id}: per-episode friction has no effect on the sim")
 
 
-def check_task(report: Report, env_id: str, sizes: Sizes, ppo: bool) -> dict:
+def check_task(report: Report, env_id: str, sizes: Sizes) -> dict:
     row = report.result["tasks"][env_id] = {}
     print(f"[gpu_check] {env_id}: {sizes.envs} envs on {sizes.backend}", flush=True)
     made = []
@@ -525,7 +531,7 @@ def check_task(report: Report, env_id: str, sizes: Sizes, ppo: bool) -> dict:
 
 
 def check_speed_sizes(report: Report, env_id: str, sizes: Sizes, ppo: bool):
-    """The further speed sizes, each in an env of its own (after every task's other stages: they come first)."""
+    """The further speed sizes, each in an env of its own."""
     row = report.result["tasks"][env_id]
     extra = list(sizes.big_envs) if env_id in BIG_TASKS else []
     if ppo and env_id == PPO_TASK and sizes.ppo_envs not in extra + [sizes.envs]:
@@ -561,6 +567,14 @@ def ppo_stage(report: Report, sizes: Sizes, log: Path) -> dict:
     return p
 
 
+def _ppo(report: Report, sizes: Sizes, log: Path, needs_s: float):
+    """The PPO stage, if the budget leaves it the time it needs; a run that did not train is a problem."""
+    p = report.run(report.result, PPO_TASK, "ppo", lambda: ppo_stage(report, sizes, log), _ppo_line, reserve_s=needs_s)
+    if p and "error" not in p and "skipped" not in p:
+        if p.get("died_early") or p["updates"] == 0 or p["exit_status"] not in (0, -signal.SIGTERM, 143):
+            report.problem(f"PPO: exit status {p['exit_status']}, {p['updates']} updates; see {log}")
+
+
 def main(args: Args) -> dict:
     tasks = args.tasks or cli.asymdex_env_ids()
     unknown = sorted(set(tasks) - set(cli.asymdex_env_ids()))
@@ -578,24 +592,27 @@ def main(args: Args) -> dict:
         problems=[],
         tasks={},
     )
-    report = Report(args.out, sizes, (args.ppo_seconds + PPO_START_S) if args.ppo else 0.0, result)
+    ppo_needs = args.ppo_seconds + PPO_START_S
+    report = Report(args.out, sizes, ppo_needs if args.ppo else 0.0, result)
     report.save()
-    for check in (check_task, check_speed_sizes):
-        for env_id in tasks:
+    # what the goals are measured on first (BlockInCup-v1, its large sizes, PPO; the arm task at 4096), the rest after
+    order = [t for t in (PPO_TASK, *BIG_TASKS) if t in tasks]
+    order = list(dict.fromkeys(order)) + [t for t in tasks if t not in order]
+    for env_id in order:
+        checks = dict(
+            check_task=lambda: check_task(report, env_id, sizes),
+            check_speed_sizes=lambda: check_speed_sizes(report, env_id, sizes, args.ppo),
+        )
+        for name, check in checks.items():
             try:
-                check(report, env_id, sizes, args.ppo)
+                check()
             except Exception as error:  # a failure outside the stages: the task's, recorded; the others go on
-                result["tasks"].setdefault(env_id, {})[f"{check.__name__}_error"] = dict(
-                    error=type(error).__name__, message=str(error)[-2000:], traceback=traceback.format_exc()[-3000:]
-                )
+                result["tasks"].setdefault(env_id, {})[f"{name}_error"] = _error(error)
                 report.problem(f"{env_id}: {type(error).__name__}: {' '.join(str(error).split())[:300]}")
                 report.save()
-    if args.ppo:
-        log = args.out.parent / "gpu_check_ppo.log"
-        p = report.run(result, PPO_TASK, "ppo", lambda: ppo_stage(report, sizes, log), _ppo_line, reserve_s=0.0)
-        if p and "error" not in p and "skipped" not in p:
-            if p.get("died_early") or p["updates"] == 0 or p["exit_status"] not in (0, -signal.SIGTERM, 143):
-                report.problem(f"PPO: exit status {p['exit_status']}, {p['updates']} updates; see {log}")
+        if args.ppo and env_id == order[0]:
+            _ppo(report, sizes, args.out.parent / "gpu_check_ppo.log", ppo_needs)
+            report.reserve_s = 0.0  # the later stages may use what PPO was kept for
     report.save()
     print(f"[gpu_check] wrote {args.out} in {result['seconds']:.0f} s, {len(result['problems'])} problems", flush=True)
     return result

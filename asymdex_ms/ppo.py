@@ -25,7 +25,9 @@ import fcntl
 import importlib.util
 import json
 import os
+import pickle
 import random
+import re
 import shutil
 import time
 import uuid
@@ -41,7 +43,7 @@ from torch.utils.tensorboard import SummaryWriter
 from tqdm import tqdm
 
 import asymdex_ms  # noqa: F401  (registers the envs)
-from asymdex_ms import cli
+from asymdex_ms import cli, vec_env
 from asymdex_ms.cli import UserError
 from asymdex_ms.vec_env import Envs, is_maniskill
 
@@ -114,6 +116,12 @@ class Args:
     <run>/videos/eval.mp4 when evaluating a checkpoint"""
     resume: Optional[str] = None
     """a run directory to continue with its saved config (only --total-timesteps may be changed)"""
+    init_checkpoint: Optional[str] = None
+    """start the actor and its observation normalizer from this checkpoint of the same env id and space (a policy of
+    python -m asymdex_ms.bc or asymdex_ms.dagger, or a PPO run's); the log-std starts at --init-log-std"""
+    critic_warmup_updates: int = 5
+    """with --init-checkpoint: the first updates train the critic alone, on the started policy's rollouts, so that
+    the first policy updates follow a fitted critic instead of undoing the start"""
     evaluate: bool = False
     """evaluate --checkpoint instead of training: deterministic episodes in one CPU env"""
     checkpoint: Optional[str] = None
@@ -146,7 +154,7 @@ def check_args(args: Args):
     for name in ("num_envs", "num_steps", "total_timesteps"):
         if getattr(args, name) is not None and getattr(args, name) < 1:
             raise UserError(f"{flag(name)} must be at least 1 (or left out for the default), got {getattr(args, name)}")
-    for name in ("keep_checkpoints", "eval_freq"):
+    for name in ("keep_checkpoints", "eval_freq", "critic_warmup_updates"):
         if getattr(args, name) < 0:
             raise UserError(f"{flag(name)} must be 0 or more, got {getattr(args, name)}")
     for name, low, high in (("gamma", 0, 1), ("gae_lambda", 0, 1), ("alpha", 0, 1)):
@@ -303,13 +311,28 @@ def atomic_save(obj, path: Path):
     os.replace(tmp, path)
 
 
+def _numpy_rng() -> dict:
+    """numpy's global RNG state as plain values and a tensor (``vec_env._thaw`` gives a RandomState in it)."""
+    rng = np.random.RandomState()
+    rng.set_state(np.random.get_state())
+    return vec_env._freeze(rng)
+
+
 def load_checkpoint(path) -> dict:
     """A checkpoint written by ``train``, or a UserError that names the file and what is wrong with it."""
     path = Path(path)
     if not path.is_file():
         raise UserError(f"no checkpoint at {path}")
-    try:
-        state = torch.load(path, weights_only=False, map_location="cpu")
+    try:  # tensors and plain values only: a checkpoint made elsewhere runs no code it carries
+        state = torch.load(path, weights_only=True, map_location="cpu")
+    except pickle.UnpicklingError as error:
+        found = re.search(r"Unsupported global: GLOBAL (\S+)", str(error))
+        if found is None:  # not a pickle the safe loader can read at all
+            raise UserError(f"checkpoint {path} is damaged (UnpicklingError)") from None
+        raise UserError(
+            f"checkpoint {path} holds more than tensors and plain values ({found.group(1)}); refused: loading it "
+            "could run code it carries"
+        ) from None
     except Exception as error:  # torch raises many kinds for a truncated or foreign file
         raise UserError(f"checkpoint {path} is damaged ({type(error).__name__}: {error})") from None
     needed = {"agent", "optimizer", "config", "update", "global_step", "obs_dim", "act_dim"}
@@ -552,6 +575,7 @@ def train(args: Args, on_update: Optional[Callable[[dict], None]] = None) -> Pat
             )
         cli.check_can_make_dir(run_dir)
 
+    start = _initial_policy(args) if args.init_checkpoint and not args.resume else None
     random.seed(args.seed)
     np.random.seed(args.seed)
     torch.manual_seed(args.seed)
@@ -562,6 +586,11 @@ def train(args: Args, on_update: Optional[Callable[[dict], None]] = None) -> Pat
             lock = RunLock(run_dir)
             resume_state = load_checkpoint(run_dir / "checkpoints" / "latest.pt")
         envs = Envs(args.env_id, make_env_kwargs(args), args.num_envs, args.sim_backend == "gpu", seed=args.seed)
+        if start is not None and (start["obs_dim"], start["act_dim"]) != (envs.obs_dim, envs.act_dim):
+            raise UserError(
+                f"--init-checkpoint {args.init_checkpoint} observes {start['obs_dim']} and acts in {start['act_dim']} "
+                f"dims; these envs observe {envs.obs_dim} and act in {envs.act_dim} (other env kwargs?)"
+            )
         if lock is None:  # the run dir is made (and taken) once its envs are up: a failed start leaves nothing
             run_dir.mkdir(parents=True, exist_ok=True)
             lock = RunLock(run_dir)
@@ -569,7 +598,7 @@ def train(args: Args, on_update: Optional[Callable[[dict], None]] = None) -> Pat
                 raise UserError(f"{run_dir} already holds a run: continue it with --resume {run_dir}")
         if args.alpha is None:
             args = replace(args, alpha=envs.base_attr("alpha"))
-        _train(args, envs, run_dir, resume_state, batch_size, num_updates, on_update)
+        _train(args, envs, run_dir, resume_state, batch_size, num_updates, on_update, start)
         stopped_cleanly = True
     finally:
         if envs is not None:  # after an interrupt, workers may be mid-step: stop them without waiting
@@ -579,7 +608,21 @@ def train(args: Args, on_update: Optional[Callable[[dict], None]] = None) -> Pat
     return run_dir
 
 
-def _train(args: Args, envs: Envs, run_dir: Path, resume_state, batch_size: int, num_updates: int, on_update=None):
+def _initial_policy(args: Args) -> dict:
+    """The checkpoint ``--init-checkpoint`` names, if it is of this env id and space; else a UserError."""
+    state = load_checkpoint(args.init_checkpoint)
+    made = _saved_args(state["config"])
+    if (made["env_id"], made["space"]) != (args.env_id, args.space):
+        raise UserError(
+            f"--init-checkpoint {args.init_checkpoint} is a policy of {made['env_id']} in space {made['space']!r}, "
+            f"not of {args.env_id} in {args.space!r}"
+        )
+    return state
+
+
+def _train(
+    args: Args, envs: Envs, run_dir: Path, resume_state, batch_size: int, num_updates: int, on_update=None, start=None
+):
     tmp = run_dir / "config.json.tmp"
     tmp.write_text(json.dumps(asdict(args), indent=1))
     os.replace(tmp, run_dir / "config.json")
@@ -594,6 +637,9 @@ def _train(args: Args, envs: Envs, run_dir: Path, resume_state, batch_size: int,
     rollout_threads, update_threads = (1, min(os.cpu_count() or 1, num_envs)) if cpu else (caller_threads,) * 2
     torch.set_num_threads(update_threads)
     agent = Agent(envs.obs_dim, envs.act_dim, args).to(device)
+    if start is not None:  # the actor and its normalizer; the critic and the log-std start as in a fresh run
+        started = {k: v for k, v in start["agent"].items() if k.startswith(("actor.", "obs_rms."))}
+        agent.load_state_dict({**agent.state_dict(), **started})
     optimizer = torch.optim.Adam(agent.parameters(), lr=args.learning_rate, eps=1e-5)
     minibatch_size = min(args.minibatch_size, batch_size)
     lr, update, global_step, best = args.learning_rate, 0, 0, None
@@ -609,7 +655,7 @@ def _train(args: Args, envs: Envs, run_dir: Path, resume_state, batch_size: int,
         torch.set_rng_state(resume_state["torch_rng"])
         if resume_state.get("cuda_rng") is not None:
             torch.cuda.set_rng_state_all(resume_state["cuda_rng"])
-        np.random.set_state(resume_state["numpy_rng"])
+        np.random.set_state(vec_env._thaw(resume_state["numpy_rng"]).get_state())
         if resume_state.get("env_state") is not None:
             obs = envs.set_state(resume_state["env_state"]).to(device)
             ep_return, ep_length, ep_success = (x.to(device) for x in resume_state["episode_stats"])
@@ -625,7 +671,7 @@ def _train(args: Args, envs: Envs, run_dir: Path, resume_state, batch_size: int,
                 # the steps of the completed updates: an interrupt can come mid-rollout, after some steps
                 global_step=update * batch_size,
                 torch_rng=torch.get_rng_state(),
-                numpy_rng=np.random.get_state(),
+                numpy_rng=_numpy_rng(),
                 cuda_rng=torch.cuda.get_rng_state_all() if torch.cuda.is_available() else None,
                 env_state=envs.get_state() if with_env_state else None,
                 episode_stats=(ep_return, ep_length, ep_success),
@@ -713,7 +759,9 @@ def _train(args: Args, envs: Envs, run_dir: Path, resume_state, batch_size: int,
                     advantages=advantages.view(-1),
                     returns=returns.view(-1),
                 )
-                # ---- clipped update, learning rate adapted per minibatch to the measured KL
+                # ---- clipped update, learning rate adapted per minibatch to the measured KL; the critic alone
+                # while it warms up on a started policy's rollouts
+                warming_up = args.init_checkpoint is not None and update < args.critic_warmup_updates
                 kls = []
                 for _ in range(args.update_epochs):
                     order = torch.randperm(batch_size, device=device)
@@ -730,7 +778,9 @@ def _train(args: Args, envs: Envs, run_dir: Path, resume_state, batch_size: int,
                         ).mean()
                         value_loss = 0.5 * ((agent.value(flat["obs"][mb]) - flat["returns"][mb]) ** 2).mean()
                         entropy = dist.entropy().sum(-1).mean()
-                        loss = policy_loss + args.vf_coef * value_loss - args.ent_coef * entropy
+                        loss = args.vf_coef * value_loss
+                        if not warming_up:
+                            loss = loss + policy_loss - args.ent_coef * entropy
                         optimizer.zero_grad()
                         loss.backward()
                         grad_norm = nn.utils.clip_grad_norm_(agent.parameters(), args.max_grad_norm)
@@ -741,7 +791,7 @@ def _train(args: Args, envs: Envs, run_dir: Path, resume_state, batch_size: int,
                                 "last good checkpoint"
                             )
                         optimizer.step()
-                        lr = adapt_learning_rate(lr, kl, args.desired_kl)
+                        lr = lr if warming_up else adapt_learning_rate(lr, kl, args.desired_kl)
                         for group in optimizer.param_groups:
                             group["lr"] = lr
                         kls.append(kl)
@@ -806,7 +856,10 @@ def load_agent(checkpoint) -> tuple:
     state = load_checkpoint(checkpoint)
     run_args = Args(**_saved_args(state["config"]))
     agent = Agent(state["obs_dim"], state["act_dim"], run_args)
-    agent.load_state_dict(state["agent"])
+    policy_only = state.get("kind") == "policy"  # an imitation policy (asymdex_ms.imitation): no critic
+    missing, unexpected = agent.load_state_dict(state["agent"], strict=not policy_only)
+    if unexpected or any(not key.startswith("critic.") for key in missing):
+        raise UserError(f"{checkpoint} does not hold this trainer's agent (missing {missing}, unexpected {unexpected})")
     return agent.eval(), run_args
 
 

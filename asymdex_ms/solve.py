@@ -141,6 +141,7 @@ def main(args: Args) -> dict:
         sim_backend="physx_cuda" if args.sim_backend == "gpu" else "cpu",
         obs_mode="state",
         render_mode="rgb_array" if args.render_video else None,
+        render_backend="gpu" if args.render_video else "none",
     )
     recording = args.record_dir is not None
     if recording:

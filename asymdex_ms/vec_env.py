@@ -55,21 +55,44 @@ def is_maniskill(env_id: str) -> bool:
     return env_id in REGISTERED_ENVS
 
 
-class _BatchedRNGState(list):
-    """ManiSkill's BatchedRNG proxies every attribute to its RNGs, so it can be neither copied nor
-    pickled as it is: it travels as the list of its RNGs."""
-
-
 def _freeze(value):
-    return _BatchedRNGState(copy.deepcopy(value.rngs)) if isinstance(value, BatchedRNG) else copy.deepcopy(value)
+    """``value`` as tensors and plain Python values, which a checkpoint loads with ``torch.load(weights_only=True)``:
+    numpy's RNGs as their states, numpy arrays as tensors, ManiSkill's BatchedRNG as its RNGs (it proxies every
+    attribute to them, so it can be neither copied nor pickled as it is)."""
+    if isinstance(value, BatchedRNG):
+        return dict(numpy="BatchedRNG", rngs=[_freeze(rng) for rng in value.rngs])
+    if isinstance(value, np.random.RandomState):
+        name, keys, pos, has_gauss, cached = value.get_state()
+        return dict(numpy="RandomState", state=[name, torch.from_numpy(keys.copy()), pos, has_gauss, cached])
+    if isinstance(value, np.random.Generator):
+        return dict(numpy="Generator", state=copy.deepcopy(value.bit_generator.state))
+    if isinstance(value, np.ndarray):
+        return dict(numpy="ndarray", data=torch.from_numpy(value.copy()))
+    if isinstance(value, np.generic):
+        return value.item()
+    if isinstance(value, dict):
+        return {k: _freeze(v) for k, v in value.items()}
+    return value.clone() if torch.is_tensor(value) else copy.deepcopy(value)
 
 
 def _thaw(value):
-    return (
-        BatchedRNG.from_rngs(copy.deepcopy(list(value)))
-        if isinstance(value, _BatchedRNGState)
-        else copy.deepcopy(value)
-    )
+    kind = value.get("numpy") if isinstance(value, dict) else None
+    if kind == "BatchedRNG":
+        return BatchedRNG.from_rngs([_thaw(rng) for rng in value["rngs"]])
+    if kind == "RandomState":
+        name, keys, pos, has_gauss, cached = value["state"]
+        rng = np.random.RandomState()
+        rng.set_state((name, keys.numpy().copy(), pos, has_gauss, cached))
+        return rng
+    if kind == "Generator":
+        generator = np.random.Generator(getattr(np.random, value["state"]["bit_generator"])())
+        generator.bit_generator.state = copy.deepcopy(value["state"])
+        return generator
+    if kind == "ndarray":
+        return value["data"].numpy().copy()
+    if isinstance(value, dict):
+        return {k: _thaw(v) for k, v in value.items()}
+    return value.clone() if torch.is_tensor(value) else copy.deepcopy(value)
 
 
 def snapshot(env, with_torch_rng: bool) -> Optional[dict]:
@@ -82,7 +105,7 @@ def snapshot(env, with_torch_rng: bool) -> Optional[dict]:
     else:
         return None
     return dict(
-        sim=sim,
+        sim=_freeze(sim),
         bookkeeping={a: _freeze(getattr(base, a)) for a in _ENV_BOOKKEEPING if getattr(base, a, None) is not None},
         env_rng=base.get_rng_state() if hasattr(base, "get_rng_state") else None,
         time_limits=[w._elapsed_steps for w in _time_limits(env)],
@@ -100,7 +123,7 @@ def _onto(value, device):
 
 def restore(env, state: dict):
     base = env.unwrapped
-    (base.set_state_dict if hasattr(base, "set_state_dict") else base.set_state)(state["sim"])
+    (base.set_state_dict if hasattr(base, "set_state_dict") else base.set_state)(_thaw(state["sim"]))
     device = getattr(base, "device", None)
     for name, value in state["bookkeeping"].items():
         setattr(base, name, _onto(_thaw(value), device))

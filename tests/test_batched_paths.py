@@ -18,7 +18,7 @@ import asymdex_ms
 from asymdex_ms import vec_env
 from asymdex_ms.agents import kinova_gen3
 from asymdex_ms.envs import se3
-from asymdex_ms.envs.bimanual import ArmStart, bounded_lead
+from asymdex_ms.envs.bimanual import ArmStart, BimanualEnv, bounded_lead
 from asymdex_ms.solutions import SOLUTIONS
 
 PACKAGE, TORCH = os.path.dirname(asymdex_ms.__file__), os.path.dirname(torch.__file__)
@@ -36,14 +36,17 @@ WAITS = {
     torch.linalg.solve,  # checks for errors on the host; solve_ex does not
     torch.tensor,
     torch.as_tensor,
-}
+}  # and a copy to a device (Tensor.to, copy_): from the host, it waits for the GPU's queue
 # The functions of the package that may do so, each for a reason that holds on the GPU sim:
-CPU_ONLY = {
+ALLOWED = {
+    ("envs/se3.py", "on"),  # once per constant and device
+    ("envs/se3.py", "constant"),  # once per constant and device
     ("agents/hand_agent.py", "set_drive_targets"),  # the CPU sim's branch; the GPU sim's is ManiSkill's
     ("agents/arm_kinematics.py", "_solve_one"),  # the CPU sim's single env (pinocchio)
     ("agents/arm_kinematics.py", "<genexpr>"),  # in _solve_one
     ("envs/se3.py", "maybe_any"),  # asks only on the CPU
     ("envs/bimanual.py", "_refuse_nan"),  # on the host for a host action; the GPU check measures it for a GPU one
+    ("envs/bimanual.py", "_checked_action"),  # a host action's one copy to the sim device
 }
 
 
@@ -55,15 +58,19 @@ class HostWaits(TorchFunctionMode):
         self.calls = collections.Counter()
 
     def __torch_function__(self, func, types, args=(), kwargs=None):
-        if func in WAITS:
+        kwargs = kwargs or {}
+        moves = func in (torch.Tensor.to, torch.Tensor.copy_) and (
+            "device" in kwargs or any(isinstance(a, (torch.device, str, torch.Tensor)) for a in args[1:])
+        )
+        if func in WAITS or moves:
             frame = sys._getframe(1)
             while frame is not None and frame.f_code.co_filename.startswith(TORCH):
                 frame = frame.f_back
             if frame is not None and frame.f_code.co_filename.startswith(PACKAGE):
                 where = (os.path.relpath(frame.f_code.co_filename, PACKAGE), frame.f_code.co_name)
-                if where not in CPU_ONLY:
+                if where not in ALLOWED:
                     self.calls[(*where, frame.f_lineno, func.__name__)] += 1
-        return func(*args, **(kwargs or {}))
+        return func(*args, **kwargs)
 
 
 @pytest.mark.parametrize("env_id", ALL_TASKS)
@@ -268,3 +275,65 @@ def test_cap_held_reads_every_finger_in_one_contact_query(env_factory, monkeypat
     assert torch.allclose(forces, one_by_one) and (forces.norm(dim=-1) > u.held_force).sum() >= 2
     reads[0] = 0
     assert u.evaluate()["cap_held"].all() and reads[0] == 1
+
+
+@pytest.mark.parametrize("env_id", ALL_TASKS)
+def test_the_gpu_sims_branches_give_what_the_cpu_sims_give(env_factory, monkeypatch, env_id):
+    """Where the CPU sim skips work that nothing needs (``se3.maybe_any`` false), the GPU sim always does it, as a
+    ``torch.where``: forced here, the same episode gives the same observations, rewards and infos, to the bit."""
+
+    def episode():
+        env = env_factory(env_id, render_backend="none")
+        env.reset(seed=2)
+        solution = SOLUTIONS[env_id](env)
+        solution.reset(env)
+        steps = [env.step(solution.act(env)) for _ in range(40)]
+        return [(obs, reward, {k: v for k, v in info.items() if torch.is_tensor(v)}) for obs, reward, *_, info in steps]
+
+    on_the_cpu = episode()
+    monkeypatch.setattr(se3, "maybe_any", lambda mask: True)
+    on_the_gpu = episode()
+    for t, ((obs, reward, info), (obs_g, reward_g, info_g)) in enumerate(zip(on_the_cpu, on_the_gpu)):
+        assert torch.equal(obs, obs_g) and torch.equal(reward, reward_g), t
+        assert all(torch.equal(info[k], info_g[k]) for k in info), (
+            t,
+            [k for k in info if not torch.equal(info[k], info_g[k])],
+        )
+
+
+def test_a_gpu_contact_query_holds_every_pair_of_every_env():
+    """``pairwise_contact_forces`` on the GPU sim: one query of P pairs x N envs, read back as (N, P, 3)."""
+    n, pairs = (
+        4,
+        [
+            (
+                SimpleNamespace(_bodies=[f"a{k}_{i}" for i in range(4)]),
+                SimpleNamespace(_bodies=[f"b{i}" for i in range(4)]),
+            )
+            for k in range(3)
+        ],
+    )
+
+    class Query:
+        def __init__(self, bodies):
+            self.bodies = bodies  # pair-major: (pair k of env i) at row k * n + i
+            self.cuda_impulses = SimpleNamespace(torch=lambda: self.impulses)
+
+    class PhysX:
+        timestep, made = 0.5, []
+
+        def gpu_create_contact_pair_impulse_query(self, bodies):
+            self.made.append(Query(bodies))
+            return self.made[-1]
+
+        def gpu_query_contact_pair_impulses(self, query):  # impulse (k, i, 0) for pair k of env i
+            rows = [(int(a[1]), int(a.split("_")[1])) for a, _ in query.bodies]
+            query.impulses = torch.tensor([[float(k), float(i), 0.0] for k, i in rows])
+
+    env = SimpleNamespace(scene=SimpleNamespace(gpu_sim_enabled=True, px=PhysX()), num_envs=n, _contact_queries={})
+    forces = BimanualEnv.pairwise_contact_forces(env, pairs)
+    again = BimanualEnv.pairwise_contact_forces(env, pairs)
+    assert forces.shape == (n, 3, 3) and len(env.scene.px.made) == 1 and torch.equal(forces, again)
+    for i in range(n):
+        for k in range(3):
+            assert forces[i, k].tolist() == [2.0 * k, 2.0 * i, 0.0]  # impulse / timestep

@@ -136,7 +136,7 @@ def _toy_args(tmp_path, **kw):
 
 
 def _params(run_dir):
-    state = torch.load(Path(run_dir) / "checkpoints" / "latest.pt", weights_only=False)
+    state = torch.load(Path(run_dir) / "checkpoints" / "latest.pt", weights_only=True)
     return state["agent"], state["global_step"]
 
 
@@ -173,7 +173,7 @@ def test_learns_a_cheap_task(tmp_path, seed=1):
 
 
 def _load_agent(run_dir):
-    state = torch.load(Path(run_dir) / "checkpoints" / "latest.pt", weights_only=False)
+    state = torch.load(Path(run_dir) / "checkpoints" / "latest.pt", weights_only=True)
     agent = ppo.Agent(state["obs_dim"], state["act_dim"], ppo.Args(**ppo._saved_args(state["config"])))
     agent.load_state_dict(state["agent"])
     return agent

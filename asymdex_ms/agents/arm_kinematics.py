@@ -109,8 +109,8 @@ class ArmChain:
         ``iters`` steps of damped least squares, clamped to the joint limits.
 
         An env stops once its tip is within ``tolerance`` (m, rad) of its target, so its result does not depend on
-        the other envs of the batch. A target moves little in one
-        control step, so from the previous step's joint targets one step usually suffices.
+        the other envs of the batch. A target moves little in one control step, so from the previous step's joint
+        targets one step usually suffices.
         Returns the joint values, the tip pose (p, R) they reach, and its position (m) and rotation (rad) errors.
         """
         if q.device.type == "cpu" and len(q) == 1 and PinocchioModel is not None:

@@ -96,7 +96,7 @@ class BimanualEnv(BaseEnv):
     robot_poses = (sapien.Pose(), sapien.Pose())
     # Where the robots stand while the scene is built, when the GPU sim's initialisation steps it once: apart from
     # each other, the ground and the objects (two floating hands at the origin overlap, and overlaps at that step
-    # overflow PhysX's GPU buffers). ManiSkill moves them to ``robot_poses`` right after; None: ``robot_poses``.
+    # can overflow PhysX's GPU buffers). ManiSkill moves them to ``robot_poses`` right after; None: ``robot_poses``.
     build_poses = (sapien.Pose(p=[-1.0, 0.5, 1.5]), sapien.Pose(p=[-1.0, -0.5, 1.5]))
     # The GPU sim's contact buffers, sized once for all envs: contact points per env (patches: half as many). At
     # least twice the most that one env of the task makes in a physics step on the CPU sim, under its solution and
@@ -771,7 +771,7 @@ class BimanualEnv(BaseEnv):
         reads every contact of the scene a pair on the CPU sim)."""
         px = self.scene.px
         if self.scene.gpu_sim_enabled:
-            key = tuple((a.name, b.name) for a, b in pairs)
+            key = tuple((id(a), id(b)) for a, b in pairs)  # not names: the two hands' links share theirs
             if key not in self._contact_queries:  # pair-major: pair k of env i is row k * N + i
                 bodies = [body_pair for a, b in pairs for body_pair in zip(a._bodies, b._bodies)]
                 self._contact_queries[key] = px.gpu_create_contact_pair_impulse_query(bodies)

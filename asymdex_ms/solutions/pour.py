@@ -33,7 +33,7 @@ class PourSolution:
         u = env.unwrapped
         n = u.num_envs
         axis = self._in_P_f(u, UP)  # the small cup's axis in P_f
-        up = UP.to(self.device).expand(n, -1)
+        up = se3.on(UP, axis).expand(n, -1)
         cross = torch.linalg.cross(axis, up)
         angle = torch.arccos((axis * up).sum(-1, keepdim=True).clamp(-1, 1))
         turn = cross / cross.norm(dim=-1, keepdim=True).clamp_min(1e-9) * angle
@@ -51,7 +51,7 @@ class PourSolution:
     def _in_P_f(self, u, v: torch.Tensor) -> torch.Tensor:
         """A direction of the small cup's frame, in P_f."""
         P_f, cup = u.facilitating_object.pose, u.dominant_object.pose
-        v = v.to(self.device).expand(u.num_envs, -1)
+        v = se3.on(v, cup.q).expand(u.num_envs, -1)
         return se3.quaternion_apply(se3.quaternion_invert(P_f.q), se3.quaternion_apply(cup.q, v))
 
     def act(self, env) -> torch.Tensor:

@@ -140,7 +140,7 @@ class BottleCapEnv(BimanualEnv):
     def evaluate(self):
         off_seat = torch.linalg.norm(world_position(self.cap) - self.bottle_top(), dim=-1)
         off = off_seat >= self.success_distance
-        held = self.cap_held() if se3.maybe_any(off) else torch.zeros_like(off)  # the contacts only when it counts
+        held = (self.cap_held() & off) if se3.maybe_any(off) else torch.zeros_like(off)  # only when it counts
         return dict(success=off & held, fail=self.held_object_fell(), cap_off_seat=off_seat, cap_held=held)
 
     def hand_distance_reward(self, info):
