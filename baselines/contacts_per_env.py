@@ -9,15 +9,13 @@ the objects) and then random actions, and records the most contact pairs and con
     python baselines/contacts_per_env.py --env-ids BlockInCup-v1 Switch-v1 --json-out baselines/contacts_per_env.json
 """
 
-import datetime
 import json
-import os
-import subprocess
 from dataclasses import dataclass, field
 from typing import Optional
 
 import gymnasium as gym
 import torch
+from provenance import provenance
 
 import asymdex_ms  # noqa: F401  (registers the envs)
 from asymdex_ms import cli
@@ -83,14 +81,7 @@ def main(args: Args) -> list:
         rows.append(measure(env_id, args.episodes, args.random_steps))
         print(json.dumps(rows[-1]), flush=True)
     if args.json_out:
-        commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True).stdout.strip()
-        names = [line.split(":", 1)[1].strip() for line in open("/proc/cpuinfo") if line.startswith("model name")]
-        meta = dict(
-            command="python baselines/contacts_per_env.py",
-            commit=commit,
-            date=datetime.date.today().isoformat(),
-            machine=f"{names[0] if names else '?'}, {os.cpu_count()} cores",
-        )
+        meta = provenance("python baselines/contacts_per_env.py")
         with open(args.json_out, "w") as f:
             json.dump(dict(meta, args=vars(args) | dict(env_ids=env_ids), rows=rows), f, indent=1)
     return rows

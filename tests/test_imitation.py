@@ -213,3 +213,13 @@ def test_a_checkpoint_holding_code_is_refused(capsys, bc_policy, tmp_path):
     torch.save(state, unsafe)
     err = _one_line_error(capsys, ppo.cli_main, ["--evaluate", "--checkpoint", str(unsafe)])
     assert "holds more than tensors and plain values (numpy.random" in err and "refused" in err
+
+
+def test_render_shows_a_checkpoints_policy(bc_policy, tmp_path, capsys):
+    from asymdex_ms import render
+
+    _, checkpoint = bc_policy
+    summary = render.record(render.Args(env_id="Switch-v1", checkpoint=checkpoint, steps=3, out=tmp_path / "p.mp4"))
+    assert summary["frames"] == 4 and summary["success"] is not None and (tmp_path / "p.mp4").stat().st_size > 0
+    other = ["--env-id", "BlockInCup-v1", "--checkpoint", str(checkpoint), "--out", str(tmp_path / "q.mp4")]
+    assert "is a policy of Switch-v1, not BlockInCup-v1" in _one_line_error(capsys, render.cli_main, other)

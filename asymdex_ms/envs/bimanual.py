@@ -389,15 +389,7 @@ class BimanualEnv(BaseEnv):
             for role in commanded:
                 self._base_target[role] = self.base_pose(role)
         if "relative_base" in parts:
-            rel = parts["relative_base"]
-            W = split_relative_command(
-                self._P_f(),
-                self.base_pose("dominant"),
-                self.base_position_scale * rel[:, :3],
-                self.base_rotation_scale * rel[:, 3:],
-                self.alpha,
-            )
-            for role, w in zip(ROLES, W):
+            for role, w in zip(ROLES, self.relative_displacements(parts["relative_base"])):
                 self._base_target[role] = se3.pose_mul(*w, *self._base_target[role])
         for role in ROLES:
             if f"{role}_base" in parts:
@@ -414,6 +406,17 @@ class BimanualEnv(BaseEnv):
         self._prev_action = action
         self._after_step()
         return action
+
+    def relative_displacements(self, rel: torch.Tensor) -> tuple:
+        """Eq. 1 for a relative base action (N, 6) from the current state: each hand base's world displacement
+        (W_d, W_f), as (p, q); a base target T moves to W T."""
+        return split_relative_command(
+            self._P_f(),
+            self.base_pose("dominant"),
+            self.base_position_scale * rel[:, :3],
+            self.base_rotation_scale * rel[:, 3:],
+            self.alpha,
+        )
 
     def _track_base_targets(self):
         """Set each hand's base target, pulled back to within ``max_base_lead`` of its base, the root joint targets

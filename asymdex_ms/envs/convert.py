@@ -16,7 +16,6 @@ in general not one of Eq. 1's splits).
 import torch
 
 from asymdex_ms.envs import se3, spaces
-from asymdex_ms.envs.relative_control import split_relative_command
 from asymdex_ms.envs.spaces import ROLES
 
 
@@ -46,16 +45,8 @@ def commands(u, action: torch.Tensor, space: str) -> dict:
                 se3.axis_angle_to_quaternion(u.base_rotation_scale * a[:, 3:]),
             )
     if "relative_base" in parts:
-        rel = parts["relative_base"]
-        out["relative_base"] = rel
-        W = split_relative_command(
-            u._P_f(),
-            u.base_pose("dominant"),
-            u.base_position_scale * rel[:, :3],
-            u.base_rotation_scale * rel[:, 3:],
-            u.alpha,
-        )
-        for role, (t, q) in zip(ROLES, W):
+        out["relative_base"] = parts["relative_base"]
+        for role, (t, q) in zip(ROLES, u.relative_displacements(parts["relative_base"])):
             p = _reference(u, role)[0]  # W maps p to t + R p: a move of t + R p - p
             out[f"{role}_base"] = (t + se3.quaternion_apply(q, p) - p, q)
     return out
