@@ -152,7 +152,7 @@ def main(args: Args) -> dict:
         source_space=source,
         num_demos=k,
         held_out=held_out,
-        train_steps=len(train_obs),
+        train_samples=len(train_obs),
         inexact_share=inexact / steps,
         train_loss=loss,
         val_loss=imitation.mse(agent.eval(), val_obs, val_actions),

@@ -1,12 +1,15 @@
-"""The DAgger results page: each run's rounds, its best round tested on unseen seeds, the policy shipped.
+"""The imitation results: DAgger runs (each round, the best round tested on unseen seeds, the policy shipped), BC
+runs and PPO runs from an imitation start beside plain ones.
 
 For each DAgger run directory: the round whose evaluation (seeds ``seed + 10000 + i``) was highest is picked, and
 its checkpoint is tested anew on ``--test-episodes`` seeds ``seed + 20000 + i``, which neither the rounds nor the
-pick saw, so the tested rate is not inflated by the pick. With ``--ship DIR`` the picked checkpoint is copied to
-``DIR/<env id>.pt``. Writes the raw results (JSON) and the page's table (Markdown).
+pick saw, so the tested rate is not inflated by the pick. A run's test is kept in its ``test.json`` and reused while
+the pick is the same. With ``--ship DIR`` the picked checkpoint is copied to ``DIR/<env id>.pt``. ``--bc`` takes
+``bc.json`` files of ``python -m asymdex_ms.bc``, ``--ppo`` PPO run directories (their ``eval.csv`` and
+``config.json``). Writes the raw results (JSON) and the page's tables (Markdown).
 
-    python baselines/imitation_results.py --runs runs/*dagger* --json-out docs/results/imitation/dagger.json \
-        --markdown-out docs/results/imitation/dagger.md --ship policies
+    python baselines/imitation_results.py --runs runs/*dagger* --bc runs/*bc*/bc.json --ppo runs/ppo_* \
+        --json-out docs/results/imitation/results.json --markdown-out docs/results/imitation/tables.md --ship policies
 """
 
 import csv
@@ -26,6 +29,10 @@ from asymdex_ms import cli, ppo
 class Args:
     runs: list = field(default_factory=list)
     """DAgger run directories"""
+    bc: list = field(default_factory=list)
+    """bc.json files"""
+    ppo: list = field(default_factory=list)
+    """PPO run directories (with --eval-freq)"""
     test_episodes: int = 50
     json_out: Optional[str] = None
     markdown_out: Optional[str] = None
@@ -48,7 +55,13 @@ def test_run(run: Path, episodes: int) -> dict:
     best = max(rows, key=lambda r: (float(r["success_rate"]), -int(r["labelled_steps"])))
     checkpoint = run / "checkpoints" / f"round_{best['round']}.pt"
     agent, args = ppo.load_agent(checkpoint)
-    tested = ppo.evaluate(replace(args, seed=args.seed + 10_000), agent, episodes)  # seeds seed + 20000 + i
+    cache, key = run / "test.json", dict(round=int(best["round"]), episodes=episodes)
+    cached = json.loads(cache.read_text()) if cache.exists() else {}
+    if {k: cached.get(k) for k in key} == key:  # this round already tested on as many episodes
+        tested = cached["result"]
+    else:
+        tested = ppo.evaluate(replace(args, seed=args.seed + 10_000), agent, episodes)  # seeds seed + 20000 + i
+        cache.write_text(json.dumps(dict(key, result=tested)))
     wins = round(tested["success_rate"] * episodes)
     return dict(
         run=str(run),
@@ -70,9 +83,31 @@ def test_run(run: Path, episodes: int) -> dict:
     )
 
 
-def markdown(results: list, meta: dict) -> str:
+def bc_row(path: Path) -> dict:
+    r = json.loads(Path(path).read_text())
+    wins = round(r["success_rate"] * r["episodes"])
+    keep = ("env_id", "space", "num_demos", "train_samples", "inexact_share", "val_loss", "success_rate", "episodes")
+    return dict({k: r[k] for k in keep}, seed=r["args"]["seed"], interval=wilson(wins, r["episodes"]), file=str(path))
+
+
+def ppo_row(run: Path) -> dict:
+    config = json.loads((run / "config.json").read_text())
+    evals = list(csv.DictReader(open(run / "eval.csv")))
+    return dict(
+        run=str(run),
+        env_id=config["env_id"],
+        space=config["space"],
+        seed=config["seed"],
+        start=config.get("init_checkpoint"),
+        evals=[(int(e["global_step"]), float(e["success_rate"]), int(e["episodes"])) for e in evals],
+    )
+
+
+def markdown(results: list, bcs: list, ppos: list, meta: dict) -> str:
     lines = [
         f"Made by `{meta['command']}` at commit `{meta['commit']}` on {meta['date']} ({meta['machine']}).",
+        "",
+        "### DAgger",
         "",
         "| task | space | seed | success per round (validation, 50 episodes) | picked round (labelled steps) | "
         "test success, 50 unseen seeds [95% CI] | minutes |",
@@ -85,14 +120,35 @@ def markdown(results: list, meta: dict) -> str:
             f"| {r['env_id']} | {r['space']} | {r['seed']} | {curve} | {r['picked_round']} "
             f"({r['picked_labelled_steps']:,}) | {r['test_success']:.2f} [{low:.2f}, {high:.2f}] | {r['minutes']:.0f} |"
         )
+    lines += [
+        "",
+        "### Behaviour cloning",
+        "",
+        "| task | space | demos (training steps) | inexact labels | validation MSE | success [95% CI] |",
+        "|---|---|---|---|---|---|",
+    ]
+    for r in bcs:
+        low, high = r["interval"]
+        lines.append(
+            f"| {r['env_id']} | {r['space']} | {r['num_demos']} ({r['train_samples']:,}) | {r['inexact_share']:.3f} | "
+            f"{r['val_loss']:.4f} | {r['success_rate']:.2f} [{low:.2f}, {high:.2f}] over {r['episodes']} |"
+        )
+    lines += ["", "### PPO from an imitation start", "", "| task | space | seed | start | success at env steps |"]
+    lines += ["|---|---|---|---|---|"]
+    for r in ppos:
+        curve = ", ".join(f"{rate:.2f} at {step // 1000}k" for step, rate, _ in r["evals"])
+        start = Path(r["start"]).parent.parent.name if r["start"] else "none (plain PPO)"
+        lines.append(f"| {r['env_id']} | {r['space']} | {r['seed']} | {start} | {curve} |")
     return "\n".join(lines) + "\n"
 
 
 def main(args: Args) -> list:
     runs = [Path(r) for r in args.runs]
     missing = [str(r) for r in runs if not (r / "dagger.csv").is_file()]
-    if not runs or missing:
-        raise cli.UserError(f"give DAgger run directories (with dagger.csv); not runs: {missing or 'none given'}")
+    missing += [str(r) for r in args.bc if not Path(r).is_file()]
+    missing += [str(r) for r in args.ppo if not (Path(r) / "eval.csv").is_file()]
+    if missing:
+        raise cli.UserError(f"not DAgger runs, bc.json files or PPO runs with evaluations: {missing}")
     for out in (args.json_out, args.markdown_out):
         if out:
             cli.check_writable(out)
@@ -103,11 +159,14 @@ def main(args: Args) -> list:
         if args.ship:
             Path(args.ship).mkdir(parents=True, exist_ok=True)
             shutil.copyfile(results[-1]["checkpoint"], Path(args.ship) / f"{results[-1]['env_id']}.pt")
-    meta = provenance("python baselines/imitation_results.py " + " ".join(args.runs))
+    bcs, ppos = [bc_row(p) for p in args.bc], [ppo_row(Path(r)) for r in args.ppo]
+    meta = provenance("python baselines/imitation_results.py (see args)")
     if args.json_out:
-        Path(args.json_out).write_text(json.dumps(dict(meta, results=results), indent=1))
+        Path(args.json_out).write_text(
+            json.dumps(dict(meta, args=vars(args), dagger=results, bc=bcs, ppo=ppos), indent=1)
+        )
     if args.markdown_out:
-        Path(args.markdown_out).write_text(markdown(results, meta))
+        Path(args.markdown_out).write_text(markdown(results, bcs, ppos, meta))
     return results
 
 

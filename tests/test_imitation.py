@@ -4,6 +4,7 @@ DAgger with the solution as the expert, PPO from an imitation start, and checkpo
 import csv
 import json
 import shutil
+from pathlib import Path
 
 import h5py
 import numpy as np
@@ -223,3 +224,16 @@ def test_render_shows_a_checkpoints_policy(bc_policy, tmp_path, capsys):
     assert summary["frames"] == 4 and summary["success"] is not None and (tmp_path / "p.mp4").stat().st_size > 0
     other = ["--env-id", "BlockInCup-v1", "--checkpoint", str(checkpoint), "--out", str(tmp_path / "q.mp4")]
     assert "is a policy of Switch-v1, not BlockInCup-v1" in _one_line_error(capsys, render.cli_main, other)
+
+
+@pytest.mark.parametrize(
+    "policy", sorted((Path(__file__).parent.parent / "policies").glob("*.pt")), ids=lambda p: p.stem
+)
+def test_a_shipped_policy_loads_as_tensors_and_fits_its_task(env_factory, policy):
+    agent, args = ppo.load_agent(policy)
+    assert args.env_id == policy.stem and torch.load(policy, weights_only=True)["kind"] == "policy"
+    env = env_factory(args.env_id, render_backend="none", **ppo.make_env_kwargs(args))
+    obs, _ = env.reset(seed=0)
+    with torch.no_grad():
+        action = agent.act(obs.view(1, -1), deterministic=True)
+    assert action.shape == env.action_space.shape and bool(torch.isfinite(action).all())
