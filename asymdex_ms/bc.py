@@ -64,13 +64,16 @@ def read_demos(path: Path, env_id: str, space: str) -> tuple:
         demos = h5py.File(path, "r")
         names = [f"traj_{e['episode_id']}" for e in meta["episodes"]]
         missing = [n for n in names if n not in demos]
+        incomplete = [n for n in names if n in demos and not {"actions", "env_states"} <= set(demos[n])]
+        recorded_id = meta["env_info"]["env_id"]
+        source = meta["env_info"]["env_kwargs"].get("space", imitation.SOURCE_SPACE)
+        spaces.get_space(source)
     except (OSError, ValueError, KeyError, TypeError) as error:
         raise cli.UserError(f"{path} is damaged ({type(error).__name__}: {error})") from None
-    if missing:
-        raise cli.UserError(f"{path} is damaged: it lacks {missing[:3]} that {meta_path.name} lists")
-    if meta["env_info"]["env_id"] != env_id:
-        raise cli.UserError(f"{path} holds demos of {meta['env_info']['env_id']}, not {env_id}")
-    source = meta["env_info"]["env_kwargs"].get("space", imitation.SOURCE_SPACE)
+    if missing or incomplete:
+        raise cli.UserError(f"{path} is damaged: {(missing + incomplete)[:3]} missing or without actions and states")
+    if recorded_id != env_id:
+        raise cli.UserError(f"{path} holds demos of {recorded_id}, not {env_id}")
     relative = "relative_base" in spaces.get_space(space).action
     if relative and "relative_base" not in spaces.get_space(source).action:
         raise cli.UserError(

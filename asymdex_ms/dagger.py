@@ -19,7 +19,7 @@ import csv
 import json
 import os
 import time
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import Literal, Optional
 
@@ -53,8 +53,8 @@ class Args:
     """a task with a reference solution"""
     space: Literal["sym", "asym", "rel", "asymdex"] = "asymdex"
     """the space the policy observes and acts in"""
-    rounds: int = 4
-    """rounds after round 0 (the expert's own episodes)"""
+    rounds: Optional[int] = None
+    """rounds after round 0 (the expert's own episodes); default 4, on --resume the saved run's"""
     episodes_per_round: int = 30
     """episodes run (and labelled) in each round"""
     beta_decay: float = 0.5
@@ -99,7 +99,7 @@ def run_episode(env, expert: imitation.Expert, agent: ppo.Agent, beta: float, se
     generator = torch.Generator().manual_seed(seed)
     obs, _ = env.reset(seed=seed)
     expert.reset(env)
-    observed, labels, inexact, by_expert, success = [], [], 0, 0, False
+    observed, labels, inexact, by_expert = [], [], 0, 0
     while True:
         obs = torch.as_tensor(obs, dtype=torch.float32).view(1, -1)
         label, exact = expert.label(env)
@@ -111,13 +111,10 @@ def run_episode(env, expert: imitation.Expert, agent: ppo.Agent, beta: float, se
         else:
             with torch.no_grad():
                 action = agent.act(obs, deterministic=True)
-        obs, _, terminated, truncated, info = env.step(action)
-        success |= bool(info["success"].any())
+        obs, _, terminated, truncated, _ = env.step(action)
         if bool((terminated | truncated).any()):
             break
-    return dict(
-        obs=torch.stack(observed), actions=torch.stack(labels), inexact=inexact, by_expert=by_expert, success=success
-    )
+    return dict(obs=torch.stack(observed), actions=torch.stack(labels), inexact=inexact, by_expert=by_expert)
 
 
 def _run_dir(args: Args) -> Path:
@@ -133,16 +130,21 @@ def _load(run_dir: Path) -> dict:
     if not path.is_file():
         raise cli.UserError(f"--resume {run_dir}: no DAgger run there (no {path})")
     try:
-        return torch.load(path, weights_only=True)
+        saved = torch.load(path, weights_only=True)
     except Exception as error:
-        raise cli.UserError(f"{path} is damaged ({type(error).__name__}: {error})") from None
+        raise cli.UserError(f"{path} is damaged or not a DAgger run's ({type(error).__name__})") from None
+    if not isinstance(saved, dict) or not {"args", "round", "agent", "obs", "actions"} <= set(saved):
+        raise cli.UserError(f"{path} is not a DAgger run's data (it lacks its args, round, agent or states)")
+    return saved
 
 
 def main(args: Args) -> dict:
     run_dir = _run_dir(args)
     saved = _load(run_dir) if args.resume else None
-    if saved is not None:  # the saved run's settings, with this call's number of rounds
-        args = Args(**{**saved["args"], "rounds": args.rounds, "resume": str(run_dir)})
+    if saved is not None:  # the saved run's settings, with this call's number of rounds if given
+        rounds = saved["args"]["rounds"] if args.rounds is None else args.rounds
+        args = Args(**{**saved["args"], "rounds": rounds, "resume": str(run_dir)})
+    args = replace(args, rounds=4 if args.rounds is None else args.rounds)
     check_args(args)
     if saved is None:
         if (run_dir / "data.pt").exists():
@@ -161,6 +163,7 @@ def main(args: Args) -> dict:
         agent.load_state_dict(saved["agent"])
         data, first = dict(obs=saved["obs"], actions=saved["actions"]), saved["round"] + 1
     (run_dir / "checkpoints").mkdir(parents=True, exist_ok=True)
+    (run_dir / "config.json").write_text(json.dumps(asdict(args), indent=1))
     rows, writer = (
         _rows(run_dir, first),
         SummaryWriter(str(run_dir), purge_step=len(data["obs"]) + 1 if first else None),
@@ -234,7 +237,6 @@ def main(args: Args) -> dict:
         log.close()
         writer.close()
         env.close()
-    (run_dir / "config.json").write_text(json.dumps(asdict(args), indent=1))
     return dict(run_dir=str(run_dir), rows=rows)
 
 

@@ -617,6 +617,11 @@ def _initial_policy(args: Args) -> dict:
             f"--init-checkpoint {args.init_checkpoint} is a policy of {made['env_id']} in space {made['space']!r}, "
             f"not of {args.env_id} in {args.space!r}"
         )
+    if tuple(made["actor_hidden"]) != tuple(args.actor_hidden):
+        raise UserError(
+            f"--init-checkpoint {args.init_checkpoint} has actor layers {tuple(made['actor_hidden'])}, this run "
+            f"{tuple(args.actor_hidden)} (--actor-hidden)"
+        )
     return state
 
 
@@ -797,7 +802,8 @@ def _train(
                         kls.append(kl)
                 # the normalizer takes in this batch only after the update, so that the update starts from the
                 # policy that acted: the probability ratio is 1 before the first gradient step
-                agent.obs_rms.update(flat["obs"])
+                if not warming_up:  # the started actor's inputs stay as it was fitted while the critic warms up
+                    agent.obs_rms.update(flat["obs"])
                 update += 1
                 # ---- logging
                 row = dict(

@@ -65,13 +65,15 @@ def _freeze(value):
         name, keys, pos, has_gauss, cached = value.get_state()
         return dict(numpy="RandomState", state=[name, torch.from_numpy(keys.copy()), pos, has_gauss, cached])
     if isinstance(value, np.random.Generator):
-        return dict(numpy="Generator", state=copy.deepcopy(value.bit_generator.state))
+        return dict(numpy="Generator", state=_freeze(value.bit_generator.state))
     if isinstance(value, np.ndarray):
         return dict(numpy="ndarray", data=torch.from_numpy(value.copy()))
     if isinstance(value, np.generic):
         return value.item()
     if isinstance(value, dict):
         return {k: _freeze(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return type(value)(_freeze(v) for v in value)
     return value.clone() if torch.is_tensor(value) else copy.deepcopy(value)
 
 
@@ -86,12 +88,14 @@ def _thaw(value):
         return rng
     if kind == "Generator":
         generator = np.random.Generator(getattr(np.random, value["state"]["bit_generator"])())
-        generator.bit_generator.state = copy.deepcopy(value["state"])
+        generator.bit_generator.state = _thaw(value["state"])
         return generator
     if kind == "ndarray":
         return value["data"].numpy().copy()
     if isinstance(value, dict):
         return {k: _thaw(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return type(value)(_thaw(v) for v in value)
     return value.clone() if torch.is_tensor(value) else copy.deepcopy(value)
 
 

@@ -135,7 +135,7 @@ def test_bc_writes_a_policy_that_ppo_evaluates(bc_policy):
     assert result["num_demos"] == 3 and result["held_out"] == 1 and np.isfinite(result["val_loss"])
     assert checkpoint.stat().st_size < 1_000_000  # no critic
     evaluated = ppo.cli_main(["--evaluate", "--checkpoint", str(checkpoint), "--num-eval-episodes", "1"])
-    assert evaluated["episodes"] == 1 and 0.0 <= evaluated["success_rate"] <= 1.0
+    assert evaluated["episodes"] == 1 and evaluated["success_rate"] in (0.0, 1.0)
 
 
 def test_ppo_from_an_imitation_start_fits_the_critic_before_the_actor_moves(bc_policy, tmp_path):
@@ -144,8 +144,10 @@ def test_ppo_from_an_imitation_start_fits_the_critic_before_the_actor_moves(bc_p
     common = dict(env_id="Switch-v1", space="sym", sim_backend="cpu", num_envs=1, num_steps=16, runs_dir=str(tmp_path))
     run = ppo.train(ppo.Args(**common, init_checkpoint=str(checkpoint), critic_warmup_updates=2, total_timesteps=32))
     warmed = torch.load(run / "checkpoints" / "latest.pt", weights_only=True)["agent"]
-    actor = [k for k in start if k.startswith("actor.")]
+    actor = [k for k in start if k.startswith(("actor.", "obs_rms."))]
     assert all(torch.equal(start[k], warmed[k]) for k in actor)  # two updates of the critic alone
+    fresh = ppo.Agent(start["actor.0.weight"].shape[1], start["log_std"].numel(), ppo.Args(seed=1))
+    assert not torch.equal(warmed["critic.0.weight"], fresh.critic[0].weight.detach())
     ppo.train(ppo.Args(resume=str(run), total_timesteps=48))  # resumes; the third update moves the actor
     moved = torch.load(run / "checkpoints" / "latest.pt", weights_only=True)["agent"]
     assert any(not torch.equal(start[k], moved[k]) for k in actor)
@@ -164,9 +166,8 @@ def test_a_dagger_round_then_a_resumed_one(tmp_path):
     assert resumed["rows"][-1]["expert_share"] == pytest.approx(0.5, abs=0.25)  # beta 0.5 in round 1
     state = torch.load(run / "checkpoints" / "latest.pt", weights_only=True)
     assert state["kind"] == "policy" and state["imitation"]["round"] == 1
-    assert ppo.cli_main(
-        ["--evaluate", "--checkpoint", str(run / "checkpoints" / "round_0.pt"), "--num-eval-episodes", "1"]
-    )
+    round_0 = ["--evaluate", "--checkpoint", str(run / "checkpoints" / "round_0.pt"), "--num-eval-episodes", "1"]
+    assert ppo.cli_main(round_0)["episodes"] == 1 and (run / "config.json").is_file()
 
 
 def _one_line_error(capsys, main, argv) -> str:
@@ -186,6 +187,9 @@ def test_bad_inputs_get_one_line(capsys, demos, tmp_path, bc_policy):
     meta = json.loads(demos.with_suffix(".json").read_text())
     meta["env_info"]["env_kwargs"]["space"] = "sym"
     sym.with_suffix(".json").write_text(json.dumps(meta))
+    no_info = tmp_path / "no_info.h5"
+    shutil.copy(demos, no_info)
+    no_info.with_suffix(".json").write_text(json.dumps(dict(episodes=meta["episodes"])))
     runs = ["--runs-dir", str(tmp_path / "runs")]
     cases = {
         "no demos at": ["--demos", str(tmp_path / "missing.h5")],
@@ -194,6 +198,7 @@ def test_bad_inputs_get_one_line(capsys, demos, tmp_path, bc_policy):
         "at least 2 are needed": ["--demos", str(demos), "--num-demos", "1"],
         "the file holds 3 demos": ["--demos", str(demos), "--num-demos", "4"],
         "cannot take": ["--demos", str(sym), "--space", "rel"],
+        "no_info.h5 is damaged (KeyError": ["--demos", str(no_info)],
     }
     for expected, argv in cases.items():
         assert expected in _one_line_error(capsys, bc.cli_main, argv + runs)
@@ -204,6 +209,14 @@ def test_bad_inputs_get_one_line(capsys, demos, tmp_path, bc_policy):
     _, checkpoint = bc_policy
     other_space = ["--env-id", "Switch-v1", "--space", "asymdex", "--init-checkpoint", str(checkpoint), *runs]
     assert "not of Switch-v1 in 'asymdex'" in _one_line_error(capsys, ppo.cli_main, other_space)
+    other_layers = ["--env-id", "Switch-v1", "--space", "sym", "--init-checkpoint", str(checkpoint), "--actor-hidden"]
+    assert "has actor layers (256, 256, 128)" in _one_line_error(
+        capsys, ppo.cli_main, [*other_layers, "64", "64", *runs]
+    )
+    policy_as_run = tmp_path / "policy_run"
+    policy_as_run.mkdir()
+    shutil.copy(checkpoint, policy_as_run / "data.pt")
+    assert "not a DAgger run's data" in _one_line_error(capsys, dagger.cli_main, ["--resume", str(policy_as_run)])
 
 
 def test_a_checkpoint_holding_code_is_refused(capsys, bc_policy, tmp_path):
