@@ -9,13 +9,12 @@ the objects) and then random actions, and records the most contact pairs and con
     python baselines/contacts_per_env.py --env-ids BlockInCup-v1 Switch-v1 --json-out baselines/contacts_per_env.json
 """
 
-import json
 from dataclasses import dataclass, field
 from typing import Optional
 
 import gymnasium as gym
 import torch
-from provenance import provenance
+from provenance import rows_per_task, solved_env_ids
 
 import asymdex_ms  # noqa: F401  (registers the envs)
 from asymdex_ms import cli
@@ -70,21 +69,11 @@ def measure(env_id: str, episodes: int, random_steps: int) -> dict:
 
 
 def main(args: Args) -> list:
-    env_ids = args.env_ids or sorted(SOLUTIONS)
-    unknown = sorted(set(env_ids) - set(SOLUTIONS))
-    if unknown:
-        raise cli.UserError(f"--env-ids: no reference solution for {unknown}; valid: {sorted(SOLUTIONS)}")
+    env_ids = solved_env_ids(args.env_ids)
     if args.json_out:
         cli.check_writable(args.json_out)
-    rows = []
-    for env_id in env_ids:
-        rows.append(measure(env_id, args.episodes, args.random_steps))
-        print(json.dumps(rows[-1]), flush=True)
-    if args.json_out:
-        meta = provenance("python baselines/contacts_per_env.py")
-        with open(args.json_out, "w") as f:
-            json.dump(dict(meta, args=vars(args) | dict(env_ids=env_ids), rows=rows), f, indent=1)
-    return rows
+    run = lambda env_id: measure(env_id, args.episodes, args.random_steps)  # noqa: E731
+    return rows_per_task(env_ids, run, args.json_out, "python baselines/contacts_per_env.py", args)
 
 
 if __name__ == "__main__":
