@@ -13,7 +13,7 @@ import json
 import math
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
-from typing import Literal, Optional
+from typing import Literal
 
 import gymnasium as gym
 import h5py
@@ -30,11 +30,11 @@ from asymdex_ms.envs.convert import convert
 class Args:
     env_id: str = "Switch-v1"
     """the task the demos are of"""
-    demos: Optional[Path] = None
+    demos: Path | None = None
     """a ManiSkill trajectory file (.h5, its .json beside it)"""
     space: Literal["sym", "asym", "rel", "asymdex"] = "asymdex"
     """the space the policy observes and acts in"""
-    num_demos: Optional[int] = None
+    num_demos: int | None = None
     """use the file's first K demos (default: all)"""
     val_fraction: float = 0.1
     """the share of the demos held out for the validation loss (at least one)"""
@@ -43,7 +43,7 @@ class Args:
     learning_rate: float = 1e-3
     eval_episodes: int = 50
     seed: int = 1
-    exp_name: Optional[str] = None
+    exp_name: str | None = None
     """run name; default <env-id>__<space>__bc<K>__<seed>"""
     runs_dir: str = "runs"
     env_kwargs: dict = field(default_factory=dict)
@@ -140,8 +140,8 @@ def main(args: Args) -> dict:
     finally:
         env.close()
         demos.close()
-    train_obs, train_actions = (torch.cat(x) for x in zip(*parts["train"]))
-    val_obs, val_actions = (torch.cat(x) for x in zip(*parts["val"]))
+    train_obs, train_actions = (torch.cat(x) for x in zip(*parts["train"], strict=True))
+    val_obs, val_actions = (torch.cat(x) for x in zip(*parts["val"], strict=True))
     run_args = imitation.policy_args(args.env_id, args.space, args.seed, args.env_kwargs)
     torch.manual_seed(args.seed)
     agent = ppo.Agent(train_obs.shape[1], train_actions.shape[1], run_args)

@@ -4,7 +4,8 @@ For each space, one CPU env is stepped with uniform random actions and timed. Re
 control steps/s, the share of step time spent inside PhysX (the scene's physics step / total
 env.step time; 1.0 is the physical limit, everything else is Python: controller,
 observations, reward, evaluation, ManiSkill's own step), and the share spent tracking the hand base
-targets (both hands' ``track_base``: the arms' IK, the Shadow hands' wrist solve). Steps after which
+targets (both hands' ``track_base``: the arms' IK, the Shadow hands' wrist solve), and the torch operators a step
+dispatches outside PhysX (views excluded): on the GPU sim each is a kernel launch. Steps after which
 an episode ended are followed by a reset, which is not timed. ``--busy N`` times each space again with N
 busy-loop processes running beside it, and reports that speed and its ratio to the idle one, and, as the
 machine's reference, the same ratio for a plain Python loop (what the scheduler leaves any process there).
@@ -15,10 +16,10 @@ import json
 import multiprocessing
 import time
 from dataclasses import dataclass, field
-from typing import Optional
 
 import gymnasium as gym
 import torch
+from torch.utils._python_dispatch import TorchDispatchMode
 
 import asymdex_ms  # noqa: F401  (registers the envs)
 from asymdex_ms import cli
@@ -37,7 +38,7 @@ class Args:
     """the episode and random-action seed"""
     busy: int = 0
     """also time each space with this many busy-loop processes beside it (as on a machine that trains)"""
-    json_out: Optional[str] = None
+    json_out: str | None = None
     """also write the rows as JSON to this file"""
 
 
@@ -106,6 +107,40 @@ def timed(function, timers: dict, name: str):
     return call
 
 
+class CountOps(TorchDispatchMode):
+    """Counts the torch operators dispatched while active, views excluded (they launch no kernel)."""
+
+    def __init__(self):
+        super().__init__()
+        self.count = 0
+
+    def __torch_dispatch__(self, func, types, args=(), kwargs=None):
+        self.count += not func.is_view
+        return func(*args, **(kwargs or {}))
+
+
+def ops_per_step(env, steps: int, generator: torch.Generator) -> float:
+    """Mean torch operators per env step outside the scene's physics step, over ``steps`` random-action steps."""
+    u, counter = env.unwrapped, CountOps()
+    physics = u.scene.step
+
+    def physics_uncounted():
+        with torch.utils._python_dispatch._disable_current_modes():
+            return physics()
+
+    u.scene.step = physics_uncounted
+    try:
+        for _ in range(steps):
+            action = torch.rand(env.action_space.shape, generator=generator) * 2 - 1
+            with counter:
+                _, _, terminated, truncated, _ = env.step(action)
+            if (terminated | truncated).any():
+                env.reset()
+    finally:
+        u.scene.step = physics
+    return counter.count / steps
+
+
 def bench_space(env_id: str, space: str, steps: int, seed: int, busy: int = 0) -> dict:
     env = gym.make(env_id, num_envs=1, space=space, sim_backend="cpu", obs_mode="state")
     u = env.unwrapped
@@ -123,6 +158,7 @@ def bench_space(env_id: str, space: str, steps: int, seed: int, busy: int = 0) -
         steps_per_s=steps_per_s,
         physx_share=shares["physics"],
         base_tracking_share=shares["base_tracking"],
+        torch_ops_per_step=ops_per_step(env, min(steps, 20), generator),
     )
     if busy:
         with busy_processes(busy):
@@ -134,8 +170,7 @@ def bench_space(env_id: str, space: str, steps: int, seed: int, busy: int = 0) -
 
 
 def main(args: Args) -> list:
-    if args.env_id not in cli.asymdex_env_ids():
-        raise cli.UserError(f"unknown env id {args.env_id!r}; valid: {cli.asymdex_env_ids()}")
+    cli.check_asymdex_env_id(args.env_id)
     unknown = sorted(set(args.spaces) - set(SPACES))
     if unknown or args.steps < 1:
         raise cli.UserError(f"--spaces must be some of {sorted(SPACES)} (got {unknown}) and --steps at least 1")
@@ -149,9 +184,10 @@ def main(args: Args) -> list:
         for row in rows:
             row["busy_loop_ratio"] = reference
     busy = f" {'busy steps/s':>13} {'ratio':>6}" if args.busy else ""
-    print(f"{'space':<9} {'steps/s':>8} {'PhysX share':>12} {'base tracking':>14}" + busy)
+    print(f"{'space':<9} {'steps/s':>8} {'PhysX share':>12} {'base tracking':>14} {'torch ops':>10}" + busy)
     for r in rows:
         line = f"{r['space']:<9} {r['steps_per_s']:>8.1f} {r['physx_share']:>12.2f} {r['base_tracking_share']:>14.2f}"
+        line += f" {r['torch_ops_per_step']:>10.0f}"
         print(line + (f" {r['busy_steps_per_s']:>13.1f} {r['busy_ratio']:>6.2f}" if args.busy else ""))
     if args.busy:
         print(f"reference: a plain Python loop keeps {reference:.2f} of its idle speed beside the busy processes")

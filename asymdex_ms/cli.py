@@ -98,13 +98,13 @@ def signals_ignored():
     return _signals_handled_by(signal.SIG_IGN)
 
 
-def asymdex_env_ids() -> list:
-    """The registered AsymDex env ids."""
-    from mani_skill.utils.registration import REGISTERED_ENVS
+def check_asymdex_env_id(env_id: str, flag: str = "--env-id"):
+    """A UserError unless ``env_id`` is a registered AsymDex task (tools that need its solution, grasps or clip)."""
+    from asymdex_ms.envs.registry import asymdex_env_ids
 
-    from asymdex_ms.envs.bimanual import BimanualEnv
-
-    return sorted(i for i, spec in REGISTERED_ENVS.items() if issubclass(spec.cls, BimanualEnv))
+    valid = asymdex_env_ids()
+    if env_id not in valid:
+        raise UserError(f"{flag}: unknown env id {env_id!r}; valid: {valid}")
 
 
 def check_env_id(env_id: str):
@@ -116,6 +116,8 @@ def check_env_id(env_id: str):
         except ImportError as error:
             raise UserError(f"env id {env_id!r}: cannot import {module!r} ({error})") from None
     if name not in gym.registry:
+        from asymdex_ms.envs.registry import asymdex_env_ids
+
         raise UserError(
             f"unknown env id {env_id!r}; the AsymDex envs are {asymdex_env_ids()}"
             " (any registered gymnasium id works too)"
@@ -123,6 +125,8 @@ def check_env_id(env_id: str):
 
 
 def env_ids_help() -> str:
+    from asymdex_ms.envs.registry import asymdex_env_ids
+
     return "AsymDex env ids: " + ", ".join(asymdex_env_ids())
 
 

@@ -15,13 +15,11 @@ steps), ``checkpoints/latest.pt`` and ``round_<r>.pt`` (policy checkpoints, see 
 (the labelled states, the round and the optimizer-free learner), from which ``--resume`` continues.
 """
 
-import csv
 import json
-import os
 import time
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
-from typing import Literal, Optional
+from typing import Literal
 
 import gymnasium as gym
 import torch
@@ -29,7 +27,7 @@ from torch.utils.tensorboard import SummaryWriter
 from tqdm import tqdm
 
 import asymdex_ms  # noqa: F401  (registers the envs)
-from asymdex_ms import cli, imitation, ppo
+from asymdex_ms import cli, imitation, ppo, rundir
 from asymdex_ms.solutions import SOLUTIONS
 
 TRAIN_SEEDS = 1_000_000  # the rounds' episode seeds start here; evaluation uses seed + 10000 + i
@@ -53,7 +51,7 @@ class Args:
     """a task with a reference solution"""
     space: Literal["sym", "asym", "rel", "asymdex"] = "asymdex"
     """the space the policy observes and acts in"""
-    rounds: Optional[int] = None
+    rounds: int | None = None
     """rounds after round 0 (the expert's own episodes); default 4, on --resume the saved run's"""
     episodes_per_round: int = 30
     """episodes run (and labelled) in each round"""
@@ -68,10 +66,10 @@ class Args:
     eval_episodes: int = 50
     """deterministic evaluation episodes after each round"""
     seed: int = 1
-    exp_name: Optional[str] = None
+    exp_name: str | None = None
     """run name; default <env-id>__<space>__dagger__<seed>"""
     runs_dir: str = "runs"
-    resume: Optional[str] = None
+    resume: str | None = None
     """a run directory to continue (more --rounds may be given)"""
     env_kwargs: dict = field(default_factory=dict)
     """extra kwargs for gym.make as NAME VALUE pairs, as ppo's"""
@@ -164,14 +162,8 @@ def main(args: Args) -> dict:
         data, first = dict(obs=saved["obs"], actions=saved["actions"]), saved["round"] + 1
     (run_dir / "checkpoints").mkdir(parents=True, exist_ok=True)
     (run_dir / "config.json").write_text(json.dumps(asdict(args), indent=1))
-    rows, writer = (
-        _rows(run_dir, first),
-        SummaryWriter(str(run_dir), purge_step=len(data["obs"]) + 1 if first else None),
-    )
-    log = open(run_dir / "dagger.csv", "a", newline="")
-    table = csv.DictWriter(log, fieldnames=FIELDS)
-    if first == 0:
-        table.writeheader()
+    log = rundir.CsvLog(run_dir / "dagger.csv", FIELDS, "round", first)  # drops rows a kill left after the saved round
+    rows, writer = log.kept, SummaryWriter(str(run_dir), purge_step=len(data["obs"]) + 1 if first else None)
     print(
         f"[dagger] {args.env_id} | space {args.space} | rounds {first}..{args.rounds} x {args.episodes_per_round} "
         f"episodes | run dir {run_dir}",
@@ -211,8 +203,7 @@ def main(args: Args) -> dict:
                 eval_return=result["mean_return"],
                 seconds=time.perf_counter() - start,
             )
-            table.writerow(row)
-            log.flush()
+            log.write(row)
             rows.append(row)
             writer.add_scalar("eval/success_rate", row["success_rate"], row["labelled_steps"])
             writer.add_scalar("eval/return", row["eval_return"], row["labelled_steps"])
@@ -226,7 +217,7 @@ def main(args: Args) -> dict:
             )
             for name in (f"round_{r}.pt", "latest.pt"):
                 imitation.save_policy(run_dir / "checkpoints" / name, agent, run_args, meta)
-            ppo.atomic_save(dict(args=asdict(args), round=r, agent=agent.state_dict(), **data), run_dir / "data.pt")
+            rundir.atomic_save(dict(args=asdict(args), round=r, agent=agent.state_dict(), **data), run_dir / "data.pt")
             print(
                 f"[dagger] round {r}: {row['labelled_steps']} labelled steps (expert drove {row['expert_share']:.2f}, "
                 f"inexact {row['inexact_share']:.3f}), loss {loss:.4f}, success {row['success_rate']:.2f} +- "
@@ -238,22 +229,6 @@ def main(args: Args) -> dict:
         writer.close()
         env.close()
     return dict(run_dir=str(run_dir), rows=rows)
-
-
-def _rows(run_dir: Path, first: int) -> list:
-    """The rows of the rounds before ``first`` (a resumed run drops rows a kill left after its last saved round)."""
-    path = run_dir / "dagger.csv"
-    if first == 0 or not path.exists():
-        return []
-    with open(path, newline="") as f:
-        kept = [r for r in csv.DictReader(f) if r.get("round", "").isdigit() and int(r["round"]) < first]
-    tmp = path.with_suffix(".csv.tmp")
-    with open(tmp, "w", newline="") as f:
-        table = csv.DictWriter(f, fieldnames=FIELDS)
-        table.writeheader()
-        table.writerows(kept)
-    os.replace(tmp, path)
-    return kept
 
 
 def cli_main(argv=None):

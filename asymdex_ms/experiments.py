@@ -3,7 +3,7 @@
     python -m asymdex_ms.experiments table1 --seeds 2 --total-timesteps 100000 --out experiments/table1
     python -m asymdex_ms.experiments table2 --out experiments/table2
     python -m asymdex_ms.experiments arm --spaces sym asymdex --out experiments/arm
-    python -m asymdex_ms.experiments table1 --config baselines/experiments/table1_paper.json --ray-address auto
+    python -m asymdex_ms.experiments table1 --config table1_paper --ray-address auto
 
 Grids: ``table1`` is Table 1 (the four Shadow tasks x the four spaces, each trial an ``asymdex_ms.ppo`` run),
 ``table2`` Table 2 (the tasks with a two-stage config x the methods, each trial a ``grasp.two_stage`` run: its
@@ -23,7 +23,8 @@ When trials finish, each is evaluated (the deterministic policy, ``--eval-episod
 seed+10000... for every space alike), and the grid writes ``<grid>.md`` and ``<grid>.csv`` (rows tasks, columns
 spaces or methods, the success rate's mean +- std over seeds in %, the best of each row in bold) and per task
 ``<task>.png``: the learning curves (rollout success and return vs env steps, mean +- std over seeds), as the
-paper's Fig. 4. The paper reports five seeds; ``baselines/experiments/`` holds its grids' settings.
+paper's Fig. 4. The paper reports five seeds; ``asymdex_ms/configs/experiments/`` holds its grids' settings
+(``--config table1_paper``, ``arm_paper``, ``table1_cpu``).
 """
 
 import csv
@@ -33,13 +34,14 @@ import os
 import time
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
-from typing import Literal, Optional
+from typing import Literal
 
 import numpy as np
 import tyro
 
-from asymdex_ms import cli, ppo
+from asymdex_ms import cli, configs, ppo
 from asymdex_ms.cli import UserError
+from asymdex_ms.envs.registry import asymdex_env_ids
 from asymdex_ms.envs.spaces import SPACES
 
 GRIDS = ("table1", "table2", "arm")
@@ -47,7 +49,7 @@ GRIDS = ("table1", "table2", "arm")
 METHOD_NAMES = {"monolithic": "Monolithic", "2-stage-sym": "2-stage-sym", "asymdex": "AsymDex"}
 
 
-def grid_tasks(grid: str, two_stage_configs: str = "baselines/two_stage") -> list:
+def grid_tasks(grid: str, two_stage_configs: str = str(configs.TWO_STAGE)) -> list:
     """Table 1's tasks are the floating-hand ones and ``arm`` the arm tasks (both from the registered envs);
     Table 2's are those with a two-stage config."""
     if grid == "table2":
@@ -56,8 +58,8 @@ def grid_tasks(grid: str, two_stage_configs: str = "baselines/two_stage") -> lis
 
     from asymdex_ms.envs.arm_bimanual import ArmBimanualEnv
 
-    arm = {i for i in cli.asymdex_env_ids() if issubclass(REGISTERED_ENVS[i].cls, ArmBimanualEnv)}
-    return sorted(arm) if grid == "arm" else sorted(set(cli.asymdex_env_ids()) - arm)
+    arm = {i for i in asymdex_env_ids() if issubclass(REGISTERED_ENVS[i].cls, ArmBimanualEnv)}
+    return sorted(arm) if grid == "arm" else sorted(set(asymdex_env_ids()) - arm)
 
 
 def column_name(grid: str, variant: str) -> str:
@@ -68,21 +70,21 @@ def column_name(grid: str, variant: str) -> str:
 class Args:
     grid: tyro.conf.Positional[Literal["table1", "table2", "arm"]]
     """which grid: table1 (Shadow tasks x spaces), table2 (two-stage tasks x methods), arm (arm tasks x spaces)"""
-    tasks: Optional[list[str]] = None
+    tasks: list[str] | None = None
     """tasks of the grid to run (default: all of it)"""
     spaces: list[str] = field(default_factory=lambda: list(SPACES))
     """table1, arm: the spaces to compare"""
     methods: list[str] = field(default_factory=lambda: list(METHOD_NAMES))
     """table2: the methods to compare (as named in the two-stage configs)"""
-    two_stage_configs: str = "baselines/two_stage"
-    """table2: the folder of two-stage configs, one <env-id>.json per task"""
+    two_stage_configs: str = str(configs.TWO_STAGE)
+    """table2: the folder of two-stage configs, one <env-id>.json per task (default: the packaged ones)"""
     seeds: int = 3
     """seeds per (task, space): 1, 2, ..."""
     total_timesteps: int = 100_000
     """env steps per trial"""
     num_envs: int = 1
     """envs per trial (CPU: worker processes, so CPUs the trial declares to Ray)"""
-    num_steps: Optional[int] = None
+    num_steps: int | None = None
     """rollout length per env per update (default: the trainer's)"""
     sim_backend: Literal["cpu", "gpu"] = "cpu"
     """ManiSkill's sim for the trials"""
@@ -92,12 +94,12 @@ class Args:
     """deterministic episodes evaluated per finished trial"""
     eval_freq: int = 0
     """also evaluate during training every this many updates (the trainer's --eval-freq; 0: never)"""
-    ray_address: Optional[str] = None
+    ray_address: str | None = None
     """an existing Ray cluster (e.g. auto); default: a local Ray started for the grid"""
     max_retries: int = 3
     """Ray reruns a trial whose process or node died (lost, preempted, out of memory) up to this many times, from
     its last checkpoint where --out is shared; a trial that raises an error is not rerun"""
-    max_parallel: Optional[int] = None
+    max_parallel: int | None = None
     """local Ray: CPUs it may use (default: every core)"""
     out: str = "experiments"
     """where trial run dirs, tables and curves go (on a shared path for a cluster)"""
@@ -106,10 +108,11 @@ class Args:
     written in each trial's run dir"""
     wandb_project: str = "asymdex_ms"
     """with --track: the W&B project"""
-    wandb_entity: Optional[str] = None
+    wandb_entity: str | None = None
     """with --track: the W&B entity"""
-    config: Optional[str] = None
-    """a JSON file of these settings (e.g. baselines/experiments/table1_paper.json); flags given override it"""
+    config: str | None = None
+    """a JSON file of these settings, or a packaged one by name (table1_paper, arm_paper, table1_cpu); flags given
+    override it"""
 
 
 @dataclass(frozen=True)
@@ -235,13 +238,14 @@ def _settings(args: Args) -> dict:
     )
 
 
-def with_config(args: Args, argv: Optional[list]) -> Args:
+def with_config(args: Args, argv: list | None) -> Args:
     """The config file's settings, under the flags given on the command line."""
     if args.config is None:
         return args
-    path = Path(args.config)
-    if not path.is_file():
-        raise UserError(f"--config {path}: no such file")
+    try:
+        path = configs.resolve(args.config, configs.EXPERIMENTS)
+    except FileNotFoundError as error:
+        raise UserError(f"--config {error}") from None
     try:
         config = json.loads(path.read_text())
     except json.JSONDecodeError as error:
@@ -387,7 +391,7 @@ def write_table(grid: str, tasks: list, spaces: list, seeds: int, results: dict,
     return out / f"{grid}.md"
 
 
-def plot_curves(grid: str, task: str, spaces: list, seeds: int, results: dict, out: Path) -> Optional[Path]:
+def plot_curves(grid: str, task: str, spaces: list, seeds: int, results: dict, out: Path) -> Path | None:
     """<task>.png: rollout success and return vs env steps per space, mean +- std over seeds (Fig. 4's bands)."""
     import matplotlib
 
@@ -400,7 +404,7 @@ def plot_curves(grid: str, task: str, spaces: list, seeds: int, results: dict, o
         runs = [results[n]["curves"] for n in (Trial(task, space, s).name for s in range(1, seeds + 1)) if n in results]
         if not runs:
             continue
-        for ax, key in zip(axes, ("success_once", "return")):
+        for ax, key in zip(axes, ("success_once", "return"), strict=True):
             series = [_series(rows, key) for rows in runs]
             series = [s for s in series if len(s[0])]
             if not series:
@@ -415,7 +419,7 @@ def plot_curves(grid: str, task: str, spaces: list, seeds: int, results: dict, o
     if not drawn:
         plt.close(fig)
         return None
-    for ax, label in zip(axes, ("rollout success (success_once)", "episode return")):
+    for ax, label in zip(axes, ("rollout success (success_once)", "episode return"), strict=True):
         ax.set_xlabel("env steps")
         ax.set_ylabel(label)
         ax.grid(alpha=0.3)
@@ -434,7 +438,7 @@ def _series(rows: list, key: str) -> tuple:
     return (np.array([x for x, _ in kept]), np.array([y for _, y in kept])) if kept else (np.array([]), np.array([]))
 
 
-def main(args: Args, argv: Optional[list] = None) -> dict:
+def main(args: Args, argv: list | None = None) -> dict:
     args = with_config(args, argv)
     trials = check(args)
     out = Path(args.out)

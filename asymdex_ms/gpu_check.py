@@ -49,13 +49,13 @@ import time
 import traceback
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
-from typing import Optional
 
 import gymnasium as gym
 import torch
 
 import asymdex_ms  # noqa: F401  (registers the envs)
 from asymdex_ms import cli
+from asymdex_ms.envs.registry import asymdex_env_ids
 
 PPO_TASK = "BlockInCup-v1"
 BIG_TASKS = ("BlockInCup-v1", "BlockInCupArm-v1")  # a Shadow-hand task and an arm task
@@ -78,7 +78,7 @@ class Args:
     """how long the PPO run trains after its first update"""
     speed_envs: tuple = (4096,)
     """env counts whose steps/s are measured beyond the stress env's, on BlockInCup-v1 and BlockInCupArm-v1"""
-    budget_s: Optional[float] = None
+    budget_s: float | None = None
     """the whole check's wall-clock budget (default 400 s; the dry run: none): a stage that would start past it,
     less what the PPO stage needs, is skipped and reported"""
 
@@ -150,7 +150,7 @@ def _calm_after_reset(env, env_idx: torch.Tensor) -> dict:
     start = [obj.pose.p[env_idx].clone() for obj in _objects(u)]
     for _ in range(10):
         env.step(torch.zeros(env.action_space.shape, device=u.device))
-    moved = max(float((obj.pose.p[env_idx] - p).norm(dim=-1).max()) for obj, p in zip(_objects(u), start))
+    moved = max(float((obj.pose.p[env_idx] - p).norm(dim=-1).max()) for obj, p in zip(_objects(u), start, strict=True))
     return dict(max_object_move_m=moved, fell=int(u.held_object_fell()[env_idx].sum()))
 
 
@@ -303,7 +303,7 @@ def friction(env, sizes: Sizes, seed: int = 0) -> dict:
         start = [obj.pose.p.clone() for obj in _objects(u)]
         for _ in range(sizes.friction_steps):
             env.step(torch.zeros(env.action_space.shape, device=u.device))
-        moves = torch.stack([(obj.pose.p - p).norm(dim=-1) for obj, p in zip(_objects(u), start)]).amax(0)
+        moves = torch.stack([(obj.pose.p - p).norm(dim=-1) for obj, p in zip(_objects(u), start, strict=True)]).amax(0)
         for name, idx in run:
             groups[name] = _group_result(u, moves[idx], idx, FRICTION[name])
     low, high = groups["low"]["median_object_move_m"], groups["high"]["median_object_move_m"]
@@ -540,7 +540,7 @@ def check_speed_sizes(report: Report, env_id: str, sizes: Sizes, ppo: bool):
         report.run(row, env_id, f"speed_{n}", lambda n=n: speed_at(env_id, n, sizes), _speed_line)
 
 
-def _env_only_speed(result: dict, num_envs: int) -> Optional[float]:
+def _env_only_speed(result: dict, num_envs: int) -> float | None:
     """BlockInCup-v1's env-only steps/s at ``num_envs``, if a speed stage measured it."""
     row = result["tasks"].get(PPO_TASK, {})
     for name, s in row.items():
@@ -570,16 +570,16 @@ def ppo_stage(report: Report, sizes: Sizes, log: Path) -> dict:
 def _ppo(report: Report, sizes: Sizes, log: Path, needs_s: float):
     """The PPO stage, if the budget leaves it the time it needs; a run that did not train is a problem."""
     p = report.run(report.result, PPO_TASK, "ppo", lambda: ppo_stage(report, sizes, log), _ppo_line, reserve_s=needs_s)
-    if p and "error" not in p and "skipped" not in p:
-        if p.get("died_early") or p["updates"] == 0 or p["exit_status"] not in (0, -signal.SIGTERM, 143):
-            report.problem(f"PPO: exit status {p['exit_status']}, {p['updates']} updates; see {log}")
+    ran = p and "error" not in p and "skipped" not in p
+    if ran and (p.get("died_early") or p["updates"] == 0 or p["exit_status"] not in (0, -signal.SIGTERM, 143)):
+        report.problem(f"PPO: exit status {p['exit_status']}, {p['updates']} updates; see {log}")
 
 
 def main(args: Args) -> dict:
-    tasks = args.tasks or cli.asymdex_env_ids()
-    unknown = sorted(set(tasks) - set(cli.asymdex_env_ids()))
+    tasks = args.tasks or asymdex_env_ids()
+    unknown = sorted(set(tasks) - set(asymdex_env_ids()))
     if unknown:
-        raise cli.UserError(f"--tasks: unknown env ids {unknown}; valid: {cli.asymdex_env_ids()}")
+        raise cli.UserError(f"--tasks: unknown env ids {unknown}; valid: {asymdex_env_ids()}")
     sizes = _sizes(args)
     if not args.dry_run and not torch.cuda.is_available():
         raise cli.UserError("no CUDA device here: run on a GPU machine, or use --dry-run to check the plumbing")
@@ -600,8 +600,8 @@ def main(args: Args) -> dict:
     order = list(dict.fromkeys(order)) + [t for t in tasks if t not in order]
     for env_id in order:
         checks = dict(
-            check_task=lambda: check_task(report, env_id, sizes),
-            check_speed_sizes=lambda: check_speed_sizes(report, env_id, sizes, args.ppo),
+            check_task=lambda env_id=env_id: check_task(report, env_id, sizes),
+            check_speed_sizes=lambda env_id=env_id: check_speed_sizes(report, env_id, sizes, args.ppo),
         )
         for name, check in checks.items():
             try:

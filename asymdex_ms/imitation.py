@@ -13,7 +13,7 @@ from pathlib import Path
 
 import torch
 
-from asymdex_ms import ppo
+from asymdex_ms import ppo, rundir
 from asymdex_ms.envs.convert import convert
 from asymdex_ms.solutions import SOLUTIONS
 
@@ -73,7 +73,7 @@ def save_policy(path: Path, agent: ppo.Agent, args: ppo.Args, meta: dict):
     """A policy checkpoint: the actor, its normalizer and log-std (no critic), the run's trainer arguments, and what
     made it (``meta``: plain types)."""
     policy = {k: v for k, v in agent.state_dict().items() if not k.startswith("critic.")}
-    ppo.atomic_save(
+    rundir.atomic_save(
         dict(
             kind="policy",
             agent=policy,

@@ -20,30 +20,26 @@ SIGTERM; never after an error, so a failed update cannot overwrite the last good
 """
 
 import ast
-import csv
-import fcntl
 import importlib.util
 import json
 import os
 import pickle
 import random
 import re
-import shutil
 import time
-import uuid
+from collections.abc import Callable
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
-from typing import Callable, Literal, Optional
+from typing import Literal
 
 import gymnasium as gym
 import numpy as np
 import torch
 import torch.nn as nn
-from torch.utils.tensorboard import SummaryWriter
 from tqdm import tqdm
 
 import asymdex_ms  # noqa: F401  (registers the envs)
-from asymdex_ms import cli, vec_env
+from asymdex_ms import cli, rundir, vec_env
 from asymdex_ms.cli import UserError
 from asymdex_ms.vec_env import Envs, is_maniskill
 
@@ -56,9 +52,9 @@ class Args:
     """any registered env id: an AsymDex one (listed above), a ManiSkill one, or a gymnasium one"""
     space: Literal["sym", "asym", "rel", "asymdex"] = "asymdex"
     """the paper's observation/action space (AsymDex envs only)"""
-    alpha: Optional[float] = None
+    alpha: float | None = None
     """Eq. 1's share of the dominant hand in [0, 1] (AsymDex envs only; default: the env's)"""
-    exp_name: Optional[str] = None
+    exp_name: str | None = None
     """run name; default <env-id>__<space>__<seed>"""
     runs_dir: str = "runs"
     """where run dirs are made"""
@@ -68,12 +64,12 @@ class Args:
     """cuDNN's deterministic mode"""
     sim_backend: Literal["auto", "cpu", "gpu"] = "auto"
     """auto: ManiSkill's GPU sim if CUDA is available, else CPU envs in worker processes"""
-    num_envs: Optional[int] = None
+    num_envs: int | None = None
     """parallel envs; default: 2048 on the GPU sim, the number of CPU cores on the CPU"""
-    total_timesteps: Optional[int] = None
+    total_timesteps: int | None = None
     """env steps to train for (whole batches of num_envs x num_steps); default 10M (on --resume: the saved run's)"""
-    num_steps: Optional[int] = None
-    """rollout length per env per update; default 32 on the GPU sim, 128 on the CPU (README: measured side by side)"""
+    num_steps: int | None = None
+    """rollout length per env per update; default 32 on the GPU sim, 128 on the CPU (docs/results/learning.md)"""
     learning_rate: float = 5e-4
     """the initial learning rate (then adapted, see --desired-kl)"""
     desired_kl: float = 0.016
@@ -114,9 +110,9 @@ class Args:
     capture_video: bool = False
     """record the first episode of each evaluation: <run>/videos/update_<n>.mp4 while training (with --eval-freq),
     <run>/videos/eval.mp4 when evaluating a checkpoint"""
-    resume: Optional[str] = None
+    resume: str | None = None
     """a run directory to continue with its saved config (only --total-timesteps may be changed)"""
-    init_checkpoint: Optional[str] = None
+    init_checkpoint: str | None = None
     """start the actor and its observation normalizer from this checkpoint of the same env id and space (a policy of
     python -m asymdex_ms.bc or asymdex_ms.dagger, or a PPO run's); the log-std starts at --init-log-std"""
     critic_warmup_updates: int = 5
@@ -124,7 +120,7 @@ class Args:
     the first policy updates follow a fitted critic instead of undoing the start"""
     evaluate: bool = False
     """evaluate --checkpoint instead of training: deterministic episodes in one CPU env"""
-    checkpoint: Optional[str] = None
+    checkpoint: str | None = None
     """with --evaluate: the checkpoint file to evaluate"""
     num_eval_episodes: int = 20
     """episodes per evaluation (of a checkpoint, or during training): seeds seed+10000, seed+10001, ..., the same
@@ -136,9 +132,9 @@ class Args:
     scalars and the config, one W&B run per run dir, which a resumed run continues"""
     wandb_project: str = "asymdex_ms"
     """with --track: the W&B project"""
-    wandb_entity: Optional[str] = None
+    wandb_entity: str | None = None
     """with --track: the W&B entity (team or user; default: yours)"""
-    wandb_group: Optional[str] = None
+    wandb_group: str | None = None
     """with --track: the W&B group, also the start of the run's W&B name (the experiment grid: the grid's name)"""
 
 
@@ -239,7 +235,7 @@ class RunningMeanStd(nn.Module):
 
 def mlp(sizes: list, out_gain: float) -> nn.Sequential:
     layers = []
-    for i, (a, b) in enumerate(zip(sizes[:-1], sizes[1:])):
+    for i, (a, b) in enumerate(zip(sizes[:-1], sizes[1:], strict=True)):
         linear = nn.Linear(a, b)
         last = i == len(sizes) - 2
         nn.init.orthogonal_(linear.weight, out_gain if last else np.sqrt(2))
@@ -287,7 +283,7 @@ def compute_gae(rewards, values, terminated, ended, next_values, gamma: float, l
 def dead_ends(terminated: torch.Tensor, success: torch.Tensor, bootstrap_success: bool) -> torch.Tensor:
     """The terminations with nothing to bootstrap (``--bootstrap-success``): failures, and successes unless they
     bootstrap. Why: with a shaped reward that pays every step near the goal and a success that ends the episode, a
-    dead-end success is worth less than hovering short of it (Switch-v1 at gamma 0.98: measured in the README). A
+    dead-end success is worth less than hovering short of it (Switch-v1 at gamma 0.98: docs/training.md). A
     step that is both (a task's success and failure at once: rare) counts as a success."""
     return terminated & ~success if bootstrap_success else terminated
 
@@ -301,14 +297,6 @@ def adapt_learning_rate(lr: float, kl: float, desired_kl: float, low=1e-6, high=
     if kl < 0.5 * desired_kl:
         return min(lr * 1.5, high)
     return lr
-
-
-def atomic_save(obj, path: Path):
-    """Write then rename, so an interrupted save never leaves a broken checkpoint."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_suffix(path.suffix + ".tmp")
-    torch.save(obj, tmp)
-    os.replace(tmp, path)
 
 
 def _numpy_rng() -> dict:
@@ -349,7 +337,7 @@ def success_rate(successes) -> dict:
 
 
 # ---------------------------------------------------------------------------------------- evaluation
-def evaluate(args: Args, agent: Agent, episodes: int, video_path: Optional[str] = None) -> dict:
+def evaluate(args: Args, agent: Agent, episodes: int, video_path: str | None = None) -> dict:
     """Deterministic episodes (the actor's mean) in one CPU env: the success rate (success at any
     step) with its standard error, and the mean return. Records the first episode if asked."""
     kwargs = make_env_kwargs(args)
@@ -421,135 +409,8 @@ def _read_config(run_dir: Path) -> Args:
         raise UserError(f"{path} is damaged ({type(error).__name__}: {error})") from None
 
 
-class RunLock:
-    """An exclusive lock on a run dir, held while a trainer writes it: a second trainer is refused."""
-
-    def __init__(self, run_dir: Path):
-        self.file = open(run_dir / ".lock", "a+")
-        try:
-            fcntl.flock(self.file, fcntl.LOCK_EX | fcntl.LOCK_NB)
-        except BlockingIOError:
-            self.file.seek(0)
-            holder = self.file.read().strip() or "?"
-            self.file.close()
-            raise UserError(
-                f"{run_dir} is in use by another trainer (pid {holder}); wait for it to stop, or pick "
-                "another --exp-name"
-            ) from None
-        self.file.seek(0)
-        self.file.truncate()
-        self.file.write(str(os.getpid()))
-        self.file.flush()
-
-    def release(self):
-        fcntl.flock(self.file, fcntl.LOCK_UN)
-        self.file.close()
-
-
-def _restart_csv(path: Path, fields: list, update: int):
-    """A CSV log open for appending: anew for a fresh run (update 0), else with the rows up to ``update`` kept."""
-    kept = []
-    if update > 0 and path.exists():
-        with open(path, newline="") as f:  # a row cut short by a kill has no number in "update"
-            kept = [r for r in csv.DictReader(f) if (r.get("update") or "").isdigit() and int(r["update"]) <= update]
-    tmp = path.with_suffix(".csv.tmp")
-    with open(tmp, "w", newline="") as f:
-        rows = csv.DictWriter(f, fieldnames=fields)
-        rows.writeheader()
-        rows.writerows({k: r.get(k, "") for k in fields} for r in kept)
-    os.replace(tmp, path)
-    file = open(path, "a", newline="")
-    return file, csv.DictWriter(file, fieldnames=fields)
-
-
-class Logs:
-    """progress.csv, eval.csv and TensorBoard. A fresh run starts them anew; a resumed run drops what was logged
-    after its checkpoint (updates lost to a kill), so no update appears twice."""
-
-    fields = [
-        "global_step",
-        "update",
-        "return",
-        "success_once",
-        "episode_length",
-        "episodes",
-        "kl",
-        "lr",
-        "policy_loss",
-        "value_loss",
-        "steps_per_s",
-    ]
-
-    eval_fields = ["global_step", "update", "success_rate", "success_rate_se", "return", "episodes"]
-
-    def __init__(self, run_dir: Path, update: int, global_step: int, args: Args):
-        if update == 0:  # a run dir with no checkpoint holds no run: nothing of a failed start is continued
-            for stale in [*run_dir.glob("events.out.tfevents.*"), run_dir / "wandb_id.txt"]:
-                stale.unlink(missing_ok=True)
-        self.csv_file, self.csv = _restart_csv(run_dir / "progress.csv", self.fields, update)
-        self.eval_file, self.eval_csv = _restart_csv(run_dir / "eval.csv", self.eval_fields, update)
-        self.wandb = _start_wandb(args, run_dir) if args.track else None  # before the writer, which it mirrors
-        self.writer = SummaryWriter(str(run_dir), purge_step=global_step + 1 if update > 0 else None)
-
-    def write(self, row: dict, rollout_steps_per_s: float):
-        self.csv.writerow(row)
-        self.csv_file.flush()
-        for k, v in row.items():
-            if v != "" and k not in ("global_step", "update"):
-                self.writer.add_scalar(f"train/{k}", v, row["global_step"])
-        self.writer.add_scalar("train/rollout_steps_per_s", rollout_steps_per_s, row["global_step"])
-
-    def write_eval(self, global_step: int, update: int, result: dict):
-        row = dict(
-            global_step=global_step,
-            update=update,
-            success_rate=result["success_rate"],
-            success_rate_se=result["success_rate_se"],
-            episodes=result["episodes"],
-        )
-        row["return"] = result["mean_return"]
-        self.eval_csv.writerow(row)
-        self.eval_file.flush()
-        self.writer.add_scalar("eval/success_rate", result["success_rate"], global_step)
-        self.writer.add_scalar("eval/return", result["mean_return"], global_step)
-
-    def close(self, completed: bool):
-        """Close the logs; a W&B run that did not finish (an error, Ctrl-C, SIGTERM) is marked failed (exit code 1)
-        until a resume continues it."""
-        self.writer.close()
-        self.csv_file.close()
-        self.eval_file.close()
-        if self.wandb is not None:
-            self.wandb.finish(exit_code=0 if completed else 1)
-
-
-def _start_wandb(args: Args, run_dir: Path):
-    """A W&B run mirroring the run dir's TensorBoard events (CleanRL's ``sync_tensorboard``), its id kept in the run
-    dir so that a resumed run continues the same W&B run."""
-    import wandb
-
-    id_file = run_dir / "wandb_id.txt"
-    if not id_file.exists():
-        tmp = id_file.with_suffix(".tmp")
-        tmp.write_text(uuid.uuid4().hex[:12])
-        os.replace(tmp, id_file)
-    return wandb.init(
-        project=args.wandb_project,
-        entity=args.wandb_entity,
-        group=args.wandb_group,
-        name=args.exp_name if args.wandb_group is None else f"{args.wandb_group}/{args.exp_name}",
-        id=id_file.read_text().strip(),
-        resume="allow",
-        config=asdict(args),
-        dir=str(run_dir),
-        sync_tensorboard=True,
-        monitor_gym=False,
-        save_code=False,
-    )
-
-
 # ---------------------------------------------------------------------------------------- training
-def train(args: Args, on_update: Optional[Callable[[dict], None]] = None) -> Path:
+def train(args: Args, on_update: Callable[[dict], None] | None = None) -> Path:
     """Train (or continue, with ``args.resume``) and return the run directory. A run stopped by SIGINT or SIGTERM
     saves its state and raises ``cli.Interrupted``; a failed one raises without touching its checkpoints.
     ``on_update`` gets each update's progress.csv row (the experiment grid's progress display)."""
@@ -583,7 +444,7 @@ def train(args: Args, on_update: Optional[Callable[[dict], None]] = None) -> Pat
     envs, stopped_cleanly = None, False
     try:
         if args.resume:
-            lock = RunLock(run_dir)
+            lock = rundir.RunLock(run_dir)
             resume_state = load_checkpoint(run_dir / "checkpoints" / "latest.pt")
         envs = Envs(args.env_id, make_env_kwargs(args), args.num_envs, args.sim_backend == "gpu", seed=args.seed)
         if start is not None and (start["obs_dim"], start["act_dim"]) != (envs.obs_dim, envs.act_dim):
@@ -593,7 +454,7 @@ def train(args: Args, on_update: Optional[Callable[[dict], None]] = None) -> Pat
             )
         if lock is None:  # the run dir is made (and taken) once its envs are up: a failed start leaves nothing
             run_dir.mkdir(parents=True, exist_ok=True)
-            lock = RunLock(run_dir)
+            lock = rundir.RunLock(run_dir)
             if (run_dir / "checkpoints" / "latest.pt").exists():
                 raise UserError(f"{run_dir} already holds a run: continue it with --resume {run_dir}")
         if args.alpha is None:
@@ -625,231 +486,295 @@ def _initial_policy(args: Args) -> dict:
     return state
 
 
-def _train(
-    args: Args, envs: Envs, run_dir: Path, resume_state, batch_size: int, num_updates: int, on_update=None, start=None
-):
-    tmp = run_dir / "config.json.tmp"
-    tmp.write_text(json.dumps(asdict(args), indent=1))
-    os.replace(tmp, run_dir / "config.json")
-    num_envs, device = args.num_envs, envs.device
-    # CPU runs: the learner's per-step forward passes are small and share the cores with the env workers, so they
-    # run on one thread; during the update the workers wait, and the learner takes the cores they leave free: one
-    # per env worker, not every core, since other runs (a grid's trials, a second training) may hold the rest, and
-    # a thread pool on busy cores stalls (README, "Speed"). Set before the agent is made: its initialization's
-    # rounding depends on the thread count, and a run must not depend on the caller's.
-    caller_threads = torch.get_num_threads()
-    cpu = args.sim_backend == "cpu"
-    rollout_threads, update_threads = (1, min(os.cpu_count() or 1, num_envs)) if cpu else (caller_threads,) * 2
-    torch.set_num_threads(update_threads)
-    agent = Agent(envs.obs_dim, envs.act_dim, args).to(device)
-    if start is not None:  # the actor and its normalizer; the critic and the log-std start as in a fresh run
-        started = {k: v for k, v in start["agent"].items() if k.startswith(("actor.", "obs_rms."))}
-        agent.load_state_dict({**agent.state_dict(), **started})
-    optimizer = torch.optim.Adam(agent.parameters(), lr=args.learning_rate, eps=1e-5)
-    minibatch_size = min(args.minibatch_size, batch_size)
-    lr, update, global_step, best = args.learning_rate, 0, 0, None
-    obs = envs.reset(seed=args.seed)
-    ep_return = torch.zeros(num_envs, device=device)
-    ep_length = torch.zeros(num_envs, device=device)
-    ep_success = torch.zeros(num_envs, dtype=torch.bool, device=device)
-    if resume_state is not None:
-        agent.load_state_dict(resume_state["agent"])
-        optimizer.load_state_dict(resume_state["optimizer"])
-        lr, update, global_step = resume_state["lr"], resume_state["update"], resume_state["global_step"]
-        best = resume_state.get("best_eval")
-        torch.set_rng_state(resume_state["torch_rng"])
-        if resume_state.get("cuda_rng") is not None:
-            torch.cuda.set_rng_state_all(resume_state["cuda_rng"])
-        np.random.set_state(vec_env._thaw(resume_state["numpy_rng"]).get_state())
-        if resume_state.get("env_state") is not None:
-            obs = envs.set_state(resume_state["env_state"]).to(device)
-            ep_return, ep_length, ep_success = (x.to(device) for x in resume_state["episode_stats"])
-    checkpoints = run_dir / "checkpoints"
+# ---------------------------------------------------------------------------------------- rollout
+@dataclass
+class Rollout:
+    """One rollout, each tensor (num_steps, num_envs, ...). ``next_obs[t]`` is the observation after step t, or where
+    an episode ended there, its final one: time limits and successes bootstrap from it, dead ends do not."""
 
-    def checkpoint(with_env_state: bool, periodic: bool = False, path: Path = checkpoints / "latest.pt"):
-        atomic_save(
+    obs: torch.Tensor
+    next_obs: torch.Tensor
+    actions: torch.Tensor
+    logprobs: torch.Tensor
+    rewards: torch.Tensor
+    terminated: torch.Tensor  # dead ends (``dead_ends``)
+    ended: torch.Tensor  # every episode end
+
+    @classmethod
+    def zeros(cls, steps: int, num_envs: int, obs_dim: int, act_dim: int, device) -> "Rollout":
+        obs, next_obs = (torch.zeros(steps, num_envs, obs_dim, device=device) for _ in range(2))
+        actions = torch.zeros(steps, num_envs, act_dim, device=device)
+        return cls(obs, next_obs, actions, *(torch.zeros(steps, num_envs, device=device) for _ in range(4)))
+
+
+class Episodes:
+    """The running episodes' return, length and success (at any step) per env, and those ended since ``pop``."""
+
+    def __init__(self, num_envs: int, device):
+        self.ret, self.length = torch.zeros(num_envs, device=device), torch.zeros(num_envs, device=device)
+        self.success = torch.zeros(num_envs, dtype=torch.bool, device=device)
+        self.ended = dict(ret=[], length=[], success=[])
+
+    def add(self, reward: torch.Tensor, success: torch.Tensor, done: torch.Tensor):
+        self.ret += reward
+        self.length += 1
+        self.success |= success
+        if done.any():
+            self.ended["ret"] += self.ret[done].tolist()
+            self.ended["length"] += self.length[done].tolist()
+            self.ended["success"] += self.success[done].float().tolist()
+            self.ret[done], self.length[done], self.success[done] = 0.0, 0.0, False
+
+    def pop(self) -> dict:
+        """The ended episodes' count and means (progress.csv's columns; "" where none ended), forgetting them."""
+        ended, self.ended = self.ended, dict(ret=[], length=[], success=[])
+        means = dict(ret="return", success="success_once", length="episode_length")
+        return dict(episodes=len(ended["ret"]), **{means[k]: float(np.mean(v)) if v else "" for k, v in ended.items()})
+
+
+def collect(agent, envs: Envs, obs, rollout: Rollout, episodes: Episodes, args: Args, stop, update: int, latest: Path):
+    """Run the actor (sampling) for one rollout from ``obs`` into ``rollout``; the observation after it."""
+    device = rollout.obs.device
+    for t in range(args.num_steps):
+        with torch.no_grad():
+            dist = agent.dist(obs)
+            action = dist.sample()
+            rollout.logprobs[t] = dist.log_prob(action).sum(-1)
+        rollout.obs[t], rollout.actions[t] = obs, action
+        obs, reward, terminated, truncated, done, final_obs, success = envs.step(action)
+        obs, reward, final_obs = obs.to(device), reward.to(device), final_obs.to(device)
+        if not (torch.isfinite(obs).all() and torch.isfinite(reward).all()):
+            raise cli.TrainingError(
+                f"the env returned a NaN or infinite observation or reward in update {update}; stopped without "
+                f"saving: {latest} keeps the last good checkpoint"
+            )
+        done = done.to(device)
+        rollout.next_obs[t] = final_obs
+        dead_end = dead_ends(terminated, success, args.bootstrap_success).to(device)
+        rollout.rewards[t], rollout.terminated[t], rollout.ended[t] = reward, dead_end.float(), done.float()
+        episodes.add(reward, success.to(device), done)
+        if stop.signum:  # mid-rollout: the run saves its last completed update, without the envs' state
+            raise cli.Interrupted(stop.signum)
+    return obs
+
+
+# ---------------------------------------------------------------------------------------- advantages and update
+def flatten(agent: Agent, rollout: Rollout, args: Args) -> dict:
+    """The rollout as one batch, with GAE advantages and returns. Valued in two batches after the rollout, not a step
+    at a time: the same normalizer acted, and a 2-row critic pass beside the workers costs ~20% of a 2-env CPU
+    rollout's speed (measured: docs/results/speed.md)."""
+    obs_dim, act_dim = rollout.obs.shape[-1], rollout.actions.shape[-1]
+    with torch.no_grad():
+        values, next_values = (
+            agent.value(x.view(-1, obs_dim)).view_as(rollout.rewards) for x in (rollout.obs, rollout.next_obs)
+        )
+    advantages, returns = compute_gae(
+        rollout.rewards, values, rollout.terminated, rollout.ended, next_values, args.gamma, args.gae_lambda
+    )
+    return dict(
+        obs=rollout.obs.view(-1, obs_dim),
+        actions=rollout.actions.view(-1, act_dim),
+        logprobs=rollout.logprobs.view(-1),
+        advantages=advantages.view(-1),
+        returns=returns.view(-1),
+        values=values.view(-1),
+    )
+
+
+def update_policy(agent: Agent, optimizer, batch: dict, args: Args, lr: float, warming_up: bool, update: int, latest):
+    """PPO's clipped update over ``args.update_epochs`` epochs of minibatches, the learning rate adapted per minibatch
+    to the measured KL; the critic alone while it warms up on a started policy's rollouts. The new learning rate
+    and what CleanRL logs of an update (the last minibatch's losses and entropy, the mean KL and clip fraction, the
+    critic's explained variance before the update)."""
+    batch_size = len(batch["obs"])
+    kls, clipfracs = [], []
+    for _ in range(args.update_epochs):
+        order = torch.randperm(batch_size, device=batch["obs"].device)
+        for mb in order.split(min(args.minibatch_size, batch_size)):
+            dist = agent.dist(batch["obs"][mb])
+            logratio = dist.log_prob(batch["actions"][mb]).sum(-1) - batch["logprobs"][mb]
+            ratio = logratio.exp()
+            with torch.no_grad():
+                kl = ((ratio - 1) - logratio).mean().item()
+                clipfracs.append(((ratio - 1).abs() > args.clip_coef).float().mean().item())
+            adv = batch["advantages"][mb]
+            adv = (adv - adv.mean()) / (adv.std() + 1e-8) if len(mb) > 1 else adv
+            policy_loss = torch.max(-adv * ratio, -adv * ratio.clamp(1 - args.clip_coef, 1 + args.clip_coef)).mean()
+            value_loss = 0.5 * ((agent.value(batch["obs"][mb]) - batch["returns"][mb]) ** 2).mean()
+            entropy = dist.entropy().sum(-1).mean()
+            loss = args.vf_coef * value_loss
+            if not warming_up:
+                loss = loss + policy_loss - args.ent_coef * entropy
+            optimizer.zero_grad()
+            loss.backward()
+            grad_norm = nn.utils.clip_grad_norm_(agent.parameters(), args.max_grad_norm)
+            if not (torch.isfinite(loss) and torch.isfinite(grad_norm)):  # before it reaches the weights
+                raise cli.TrainingError(
+                    f"update {update} has a NaN or infinite loss or gradient (check the env's rewards and "
+                    f"observations); stopped without saving: {latest} keeps the last good checkpoint"
+                )
+            optimizer.step()
+            lr = lr if warming_up else adapt_learning_rate(lr, kl, args.desired_kl)
+            for group in optimizer.param_groups:
+                group["lr"] = lr
+            kls.append(kl)
+    # the normalizer takes in this batch only after the update, so that the update starts from the policy that
+    # acted (the probability ratio is 1 before the first gradient step); while the critic warms up, the started
+    # actor's inputs stay as it was fitted
+    if not warming_up:
+        agent.obs_rms.update(batch["obs"])
+    returns_var = batch["returns"].var().item()
+    explained = 1 - (batch["returns"] - batch["values"]).var().item() / returns_var if returns_var > 0 else ""
+    return lr, dict(
+        kl=float(np.mean(kls)),
+        lr=lr,
+        policy_loss=policy_loss.item(),
+        value_loss=value_loss.item(),
+        entropy=entropy.item(),
+        clipfrac=float(np.mean(clipfracs)),
+        explained_variance=explained,
+    )
+
+
+# ---------------------------------------------------------------------------------------- run bookkeeping
+class Run:
+    """What a checkpoint holds of a run: the agent, its optimizer and learning rate, the counters, the best
+    evaluation, the RNGs, the episodes in flight and (saved between updates) the envs' state."""
+
+    def __init__(self, args: Args, envs: Envs, agent: Agent, optimizer, run_dir: Path):
+        self.args, self.envs, self.agent, self.optimizer = args, envs, agent, optimizer
+        self.checkpoints = run_dir / "checkpoints"
+        self.lr, self.update, self.global_step, self.best = args.learning_rate, 0, 0, None
+        self.episodes = Episodes(args.num_envs, envs.device)
+
+    def restore(self, saved: dict, obs):
+        """Continue from a checkpoint: the observation to go on from (the saved envs', or ``obs`` of envs reset)."""
+        self.agent.load_state_dict(saved["agent"])
+        self.optimizer.load_state_dict(saved["optimizer"])
+        self.lr, self.update, self.global_step = saved["lr"], saved["update"], saved["global_step"]
+        self.best = saved.get("best_eval")
+        torch.set_rng_state(saved["torch_rng"])
+        if saved.get("cuda_rng") is not None:
+            torch.cuda.set_rng_state_all(saved["cuda_rng"])
+        np.random.set_state(vec_env._thaw(saved["numpy_rng"]).get_state())
+        if saved.get("env_state") is None:
+            return obs
+        device = self.envs.device
+        e = self.episodes
+        e.ret, e.length, e.success = (x.to(device) for x in saved["episode_stats"])
+        return self.envs.set_state(saved["env_state"]).to(device)
+
+    def save(self, with_env_state: bool, periodic: bool = False, name: str = "latest.pt"):
+        batch_size = self.args.num_envs * self.args.num_steps
+        rundir.atomic_save(
             dict(
-                agent=agent.state_dict(),
-                optimizer=optimizer.state_dict(),
-                lr=lr,
-                update=update,
+                agent=self.agent.state_dict(),
+                optimizer=self.optimizer.state_dict(),
+                lr=self.lr,
+                update=self.update,
                 # the steps of the completed updates: an interrupt can come mid-rollout, after some steps
-                global_step=update * batch_size,
+                global_step=self.update * batch_size,
                 torch_rng=torch.get_rng_state(),
                 numpy_rng=_numpy_rng(),
                 cuda_rng=torch.cuda.get_rng_state_all() if torch.cuda.is_available() else None,
-                env_state=envs.get_state() if with_env_state else None,
-                episode_stats=(ep_return, ep_length, ep_success),
-                config=asdict(args),
-                obs_dim=envs.obs_dim,
-                act_dim=envs.act_dim,
-                best_eval=best,
+                env_state=self.envs.get_state() if with_env_state else None,
+                episode_stats=(self.episodes.ret, self.episodes.length, self.episodes.success),
+                config=asdict(self.args),
+                obs_dim=self.envs.obs_dim,
+                act_dim=self.envs.act_dim,
+                best_eval=self.best,
             ),
-            path,
+            self.checkpoints / name,
         )
-        if periodic and args.keep_checkpoints > 0:
-            copy = checkpoints / f"update_{update:06d}.pt"
-            shutil.copyfile(checkpoints / "latest.pt", copy.with_suffix(".pt.tmp"))
-            os.replace(copy.with_suffix(".pt.tmp"), copy)
-            for old in sorted(checkpoints.glob("update_*.pt"))[: -args.keep_checkpoints]:
-                old.unlink()
+        if periodic and self.args.keep_checkpoints > 0:
+            rundir.keep_periodic(self.checkpoints, self.update, self.args.keep_checkpoints)
 
-    logs = Logs(run_dir, update, global_step, args)
-    # b_next_obs[t]: the observation after step t, or where an episode ended there, its final one
-    b_obs, b_next_obs = (torch.zeros(args.num_steps, num_envs, envs.obs_dim, device=device) for _ in range(2))
-    b_actions = torch.zeros(args.num_steps, num_envs, envs.act_dim, device=device)
-    b_logprobs, b_rewards, b_terminated, b_ended = (
-        torch.zeros(args.num_steps, num_envs, device=device) for _ in range(4)
-    )
+
+def _train(
+    args: Args, envs: Envs, run_dir: Path, resume_state, batch_size: int, num_updates: int, on_update=None, start=None
+):
+    rundir.atomic_write(run_dir / "config.json", json.dumps(asdict(args), indent=1))
+    # CPU runs: the learner's per-step forward passes are small and share the cores with the env workers, so they
+    # run on one thread; during the update the workers wait, and the learner takes the cores they leave free: one
+    # per env worker, not every core, since other runs (a grid's trials, a second training) may hold the rest, and
+    # a thread pool on busy cores stalls (docs/speed.md). Set before the agent is made: its initialization's
+    # rounding depends on the thread count, and a run must not depend on the caller's.
+    caller_threads = torch.get_num_threads()
+    cpu = args.sim_backend == "cpu"
+    rollout_threads, update_threads = (1, min(os.cpu_count() or 1, args.num_envs)) if cpu else (caller_threads,) * 2
+    torch.set_num_threads(update_threads)
+    agent = Agent(envs.obs_dim, envs.act_dim, args).to(envs.device)
+    if start is not None:  # the actor and its normalizer; the critic and the log-std start as in a fresh run
+        started = {k: v for k, v in start["agent"].items() if k.startswith(("actor.", "obs_rms."))}
+        agent.load_state_dict({**agent.state_dict(), **started})
+    run = Run(args, envs, agent, torch.optim.Adam(agent.parameters(), lr=args.learning_rate, eps=1e-5), run_dir)
+    obs = envs.reset(seed=args.seed)
+    if resume_state is not None:
+        obs = run.restore(resume_state, obs)
+    logs = rundir.Logs(run_dir, run.update, run.global_step, args)
+    rollout = Rollout.zeros(args.num_steps, args.num_envs, envs.obs_dim, envs.act_dim, envs.device)
+    latest = run.checkpoints / "latest.pt"
     print(
-        f"[ppo] {args.env_id} | space {args.space} | alpha {args.alpha} | {args.sim_backend} sim | {num_envs} envs x "
-        f"{args.num_steps} steps = {batch_size} env steps per update | {num_updates * batch_size} env steps "
-        f"({num_updates} updates" + (f", resuming after update {update}" if update else "") + f") | run dir {run_dir}",
+        f"[ppo] {args.env_id} | space {args.space} | alpha {args.alpha} | {args.sim_backend} sim | {args.num_envs} "
+        f"envs x {args.num_steps} steps = {batch_size} env steps per update | {num_updates * batch_size} env steps "
+        f"({num_updates} updates" + (f", resuming after update {run.update}" if run.update else "") + ") | run dir "
+        f"{run_dir}",
         flush=True,
     )
-    progress = tqdm(total=num_updates * batch_size, initial=update * batch_size, desc=args.exp_name, unit="step")
+    progress = tqdm(total=num_updates * batch_size, initial=run.update * batch_size, desc=args.exp_name, unit="step")
     between_updates = False  # where a stop signal was acted on: after an update, the envs' state is saved too
     completed = False
     try:
         with cli.stop_requests() as stop:
-            while update < num_updates:
-                start = time.perf_counter()
-                finished = dict(ret=[], length=[], success=[])
+            while run.update < num_updates:
+                started_at = time.perf_counter()
                 torch.set_num_threads(rollout_threads)
-                # ---- rollout (only the actor acts; the critic values the whole rollout after it, in two batches)
-                for t in range(args.num_steps):
-                    with torch.no_grad():
-                        dist = agent.dist(obs)
-                        action = dist.sample()
-                        b_logprobs[t] = dist.log_prob(action).sum(-1)
-                    b_obs[t], b_actions[t] = obs, action
-                    obs, reward, terminated, truncated, done, final_obs, success = envs.step(action)
-                    obs, reward, final_obs = obs.to(device), reward.to(device), final_obs.to(device)
-                    if not (torch.isfinite(obs).all() and torch.isfinite(reward).all()):
-                        raise cli.TrainingError(
-                            f"the env returned a NaN or infinite observation or reward in update {update + 1}; stopped "
-                            f"without saving: {checkpoints / 'latest.pt'} keeps the last good checkpoint"
-                        )
-                    done = done.to(device)
-                    b_next_obs[t] = final_obs
-                    dead_end = dead_ends(terminated, success, args.bootstrap_success).to(device)
-                    b_rewards[t], b_terminated[t], b_ended[t] = reward, dead_end.float(), done.float()
-                    ep_return += reward
-                    ep_length += 1
-                    ep_success |= success.to(device)
-                    if done.any():
-                        finished["ret"] += ep_return[done].tolist()
-                        finished["length"] += ep_length[done].tolist()
-                        finished["success"] += ep_success[done].float().tolist()
-                        ep_return[done], ep_length[done], ep_success[done] = 0.0, 0.0, False
-                    global_step += num_envs
-                    if stop.signum:  # mid-rollout: save the last completed update, without the envs' state
-                        raise cli.Interrupted(stop.signum)
-                rollout_time = time.perf_counter() - start
+                obs = collect(agent, envs, obs, rollout, run.episodes, args, stop, run.update + 1, latest)
+                run.global_step += batch_size
+                rollout_time = time.perf_counter() - started_at
                 torch.set_num_threads(update_threads)
-                # ---- GAE (time limits and successes bootstrap from V(b_next_obs); dead ends do not). Valued in
-                # batches, not a step at a time: the same normalizer acted, and a 2-row critic pass beside the
-                # workers cost ~20% of a 2-env CPU rollout's speed (README, "Training on 2 cores")
-                with torch.no_grad():
-                    b_values, b_next_values = (
-                        agent.value(x.view(-1, envs.obs_dim)).view_as(b_rewards) for x in (b_obs, b_next_obs)
-                    )
-                advantages, returns = compute_gae(
-                    b_rewards, b_values, b_terminated, b_ended, b_next_values, args.gamma, args.gae_lambda
+                warming_up = args.init_checkpoint is not None and run.update < args.critic_warmup_updates
+                batch = flatten(agent, rollout, args)
+                run.lr, stats = update_policy(
+                    agent, run.optimizer, batch, args, run.lr, warming_up, run.update + 1, latest
                 )
-                flat = dict(
-                    obs=b_obs.view(-1, envs.obs_dim),
-                    actions=b_actions.view(-1, envs.act_dim),
-                    logprobs=b_logprobs.view(-1),
-                    advantages=advantages.view(-1),
-                    returns=returns.view(-1),
-                )
-                # ---- clipped update, learning rate adapted per minibatch to the measured KL; the critic alone
-                # while it warms up on a started policy's rollouts
-                warming_up = args.init_checkpoint is not None and update < args.critic_warmup_updates
-                kls = []
-                for _ in range(args.update_epochs):
-                    order = torch.randperm(batch_size, device=device)
-                    for mb in order.split(minibatch_size):
-                        dist = agent.dist(flat["obs"][mb])
-                        logratio = dist.log_prob(flat["actions"][mb]).sum(-1) - flat["logprobs"][mb]
-                        ratio = logratio.exp()
-                        with torch.no_grad():
-                            kl = ((ratio - 1) - logratio).mean().item()
-                        adv = flat["advantages"][mb]
-                        adv = (adv - adv.mean()) / (adv.std() + 1e-8) if len(mb) > 1 else adv
-                        policy_loss = torch.max(
-                            -adv * ratio, -adv * ratio.clamp(1 - args.clip_coef, 1 + args.clip_coef)
-                        ).mean()
-                        value_loss = 0.5 * ((agent.value(flat["obs"][mb]) - flat["returns"][mb]) ** 2).mean()
-                        entropy = dist.entropy().sum(-1).mean()
-                        loss = args.vf_coef * value_loss
-                        if not warming_up:
-                            loss = loss + policy_loss - args.ent_coef * entropy
-                        optimizer.zero_grad()
-                        loss.backward()
-                        grad_norm = nn.utils.clip_grad_norm_(agent.parameters(), args.max_grad_norm)
-                        if not (torch.isfinite(loss) and torch.isfinite(grad_norm)):  # before it reaches the weights
-                            raise cli.TrainingError(
-                                f"update {update + 1} has a NaN or infinite loss or gradient (check the env's rewards "
-                                f"and observations); stopped without saving: {checkpoints / 'latest.pt'} keeps the "
-                                "last good checkpoint"
-                            )
-                        optimizer.step()
-                        lr = lr if warming_up else adapt_learning_rate(lr, kl, args.desired_kl)
-                        for group in optimizer.param_groups:
-                            group["lr"] = lr
-                        kls.append(kl)
-                # the normalizer takes in this batch only after the update, so that the update starts from the
-                # policy that acted: the probability ratio is 1 before the first gradient step
-                if not warming_up:  # the started actor's inputs stay as it was fitted while the critic warms up
-                    agent.obs_rms.update(flat["obs"])
-                update += 1
-                # ---- logging
+                run.update += 1
                 row = dict(
-                    global_step=global_step,
-                    update=update,
-                    kl=float(np.mean(kls)),
-                    lr=lr,
-                    policy_loss=policy_loss.item(),
-                    value_loss=value_loss.item(),
-                    steps_per_s=batch_size / (time.perf_counter() - start),
-                    episodes=len(finished["ret"]),
-                    **{
-                        k: float(np.mean(v)) if v else ""
-                        for k, v in (
-                            ("return", finished["ret"]),
-                            ("success_once", finished["success"]),
-                            ("episode_length", finished["length"]),
-                        )
-                    },
+                    global_step=run.global_step,
+                    update=run.update,
+                    **stats,
+                    steps_per_s=batch_size / (time.perf_counter() - started_at),
+                    **run.episodes.pop(),
                 )
                 logs.write(row, batch_size / rollout_time)
                 if on_update is not None:
                     on_update(row)
                 progress.set_postfix(sps=int(row["steps_per_s"]), ret=row["return"], success=row["success_once"])
                 progress.update(batch_size)
-                if args.eval_freq and update % args.eval_freq == 0:
-                    result = evaluate_during_training(args, agent, run_dir, update)
-                    logs.write_eval(global_step, update, result)
+                if args.eval_freq and run.update % args.eval_freq == 0:
+                    result = evaluate_during_training(args, agent, run_dir, run.update)
+                    logs.write_eval(run.global_step, run.update, result)
                     score = (result["success_rate"], result["mean_return"])
-                    if best is None or score > tuple(best):
-                        best = score
-                        checkpoint(with_env_state=False, path=checkpoints / "best.pt")
-                if update % args.checkpoint_freq == 0:
-                    checkpoint(with_env_state=True, periodic=True)
+                    if run.best is None or score > tuple(run.best):
+                        run.best = score
+                        run.save(with_env_state=False, name="best.pt")
+                if run.update % args.checkpoint_freq == 0:
+                    run.save(with_env_state=True, periodic=True)
                 if stop.signum:
                     between_updates = True
                     raise cli.Interrupted(stop.signum)
-        if update % args.checkpoint_freq != 0:
+        if run.update % args.checkpoint_freq != 0:
             with cli.signals_ignored():
-                checkpoint(with_env_state=True)
+                run.save(with_env_state=True)
         completed = True
     except cli.Interrupted:
         with cli.signals_ignored():  # a second Ctrl-C must not break the save
             # Mid-rollout, the envs' state is not the last update's: a run resumed from it restarts its envs.
-            checkpoint(with_env_state=between_updates)
-            print(f"\ninterrupted: saved the state after update {update}; continue with --resume {run_dir}", flush=True)
+            run.save(with_env_state=between_updates)
+            print(
+                f"\ninterrupted: saved the state after update {run.update}; continue with --resume {run_dir}",
+                flush=True,
+            )
         raise
     finally:
         progress.close()

@@ -9,7 +9,7 @@ the episode ends or ``--steps`` pass.
 
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Literal, Optional
+from typing import Literal
 
 import gymnasium as gym
 import imageio
@@ -24,7 +24,7 @@ from asymdex_ms import cli
 class Args:
     env_id: str = "BlockInCup-v1"
     """an AsymDex env id (listed above)"""
-    out: Optional[Path] = None
+    out: Path | None = None
     """the mp4 to write; default videos/<env-id>.mp4"""
     space: Literal["sym", "asym", "rel", "asymdex"] = "asymdex"
     """the space the random actions are drawn in"""
@@ -36,14 +36,13 @@ class Args:
     """random actions uniform in [-scale, scale]; 0 steps the env with zero actions"""
     fps: int = 30
     """frames per second of the video"""
-    checkpoint: Optional[Path] = None
+    checkpoint: Path | None = None
     """a checkpoint whose policy acts (its env id must be --env-id's; its space and env kwargs are used)"""
 
 
 def record(args: Args) -> dict:
     """Step the env, render each step, write the video; returns a summary of what was written."""
-    if args.env_id not in cli.asymdex_env_ids():
-        raise cli.UserError(f"unknown env id {args.env_id!r}; valid: {cli.asymdex_env_ids()}")
+    cli.check_asymdex_env_id(args.env_id)
     if args.steps < 0 or args.fps < 1:
         raise cli.UserError(f"--steps must be 0 or more and --fps at least 1, got {args.steps} and {args.fps}")
     out = args.out or Path("videos") / f"{args.env_id}.mp4"

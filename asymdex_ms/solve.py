@@ -28,7 +28,7 @@ mp4 per saved episode (with several envs, one per batch, the envs tiled).
 import time
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Literal, Optional
+from typing import Literal
 
 import gymnasium as gym
 import numpy as np
@@ -53,7 +53,7 @@ class Args:
     """envs run together, in batches (more than 1 needs the GPU sim)"""
     sim_backend: Literal["cpu", "gpu"] = "cpu"
     """cpu: one env; gpu: ManiSkill's GPU sim (needs CUDA)"""
-    record_dir: Optional[Path] = None
+    record_dir: Path | None = None
     """write the episodes as ManiSkill trajectory files here (successful ones only, unless --save-failed)"""
     save_failed: bool = False
     """also record the episodes that fail"""

@@ -18,7 +18,6 @@ import random
 import signal
 import sys
 from pathlib import Path
-from typing import Optional
 
 import gymnasium as gym
 import numpy as np
@@ -99,7 +98,7 @@ def _thaw(value):
     return value.clone() if torch.is_tensor(value) else copy.deepcopy(value)
 
 
-def snapshot(env, with_torch_rng: bool) -> Optional[dict]:
+def snapshot(env, with_torch_rng: bool) -> dict | None:
     """Everything needed to continue an env exactly; None if the env cannot expose its state."""
     base = env.unwrapped
     if hasattr(base, "get_state_dict"):
@@ -133,7 +132,7 @@ def restore(env, state: dict):
         setattr(base, name, _onto(_thaw(value), device))
     if state.get("env_rng") is not None:
         base.set_rng_state(state["env_rng"])
-    for wrapper, steps in zip(_time_limits(env), state["time_limits"]):
+    for wrapper, steps in zip(_time_limits(env), state["time_limits"], strict=True):
         wrapper._elapsed_steps = steps
     if state["torch_rng"] is not None:
         torch.set_rng_state(state["torch_rng"])
@@ -191,8 +190,8 @@ class _CPUEnv(gym.Wrapper):
 
 def _worker_start_method() -> str:
     """How CPU env workers start. On Linux "forkserver": a server process imports the package once, and each worker
-    is forked from it, ready in ~0.1 s instead of a fresh ~6 s import of torch and ManiSkill (measured here: 2
-    BlockInCup-v1 workers built and reset in 2.3 s vs 8.9 s with "spawn"). Elsewhere "spawn": on macOS a fork after
+    is forked from it, ready in ~0.1 s instead of a fresh ~6 s import of torch and ManiSkill (measured:
+    docs/results/speed.md). Elsewhere "spawn": on macOS a fork after
     torch and the Metal/Vulkan libraries are loaded is unsafe. Never a fork of the trainer itself: a child would
     inherit its SAPIEN/Vulkan state and can hang. The preload list is the process's: it replaces one set before,
     and once the server runs it has no effect."""

@@ -6,11 +6,10 @@ them. The CPU sim reports the same narrow-phase contacts (``scene.px.get_contact
 what an env needs: this script steps each task through its reference solution (the hands closing on and moving
 the objects) and then random actions, and records the most contact pairs and contact points of any step.
 
-    python baselines/contacts_per_env.py --env-ids BlockInCup-v1 Switch-v1 --json-out baselines/contacts_per_env.json
+    python baselines/contacts_per_env.py --json-out docs/results/gpu/contacts_per_env.json   # every task
 """
 
 from dataclasses import dataclass, field
-from typing import Optional
 
 import gymnasium as gym
 import torch
@@ -29,7 +28,7 @@ class Args:
     """solution episodes per task (seeds 0, 1, ...)"""
     random_steps: int = 200
     """random-action steps per task after the solution episodes"""
-    json_out: Optional[str] = None
+    json_out: str | None = None
 
 
 def _count(scene) -> tuple:

@@ -6,11 +6,10 @@ from the same seed, each step's action converted from the replaying env's own st
 task and space: the share of steps a space could not express exactly (clipped, or facilitating fingers it holds),
 and the success rate of the replays against the solution's.
 
-    python baselines/convert_solutions.py --json-out baselines/convert_solutions.json
+    python baselines/convert_solutions.py --json-out docs/results/imitation/convert_solutions.json
 """
 
 from dataclasses import dataclass, field
-from typing import Optional
 
 import gymnasium as gym
 import torch
@@ -29,7 +28,7 @@ class Args:
     """the tasks (default: every task with a reference solution)"""
     episodes: int = 10
     """seeds 0, 1, ..."""
-    json_out: Optional[str] = None
+    json_out: str | None = None
 
 
 def _episode(env, seed: int, act) -> tuple:
@@ -67,7 +66,7 @@ def measure(env_id: str, episodes: int) -> dict:
         for seed, actions in enumerate(recorded):
             steps = iter(actions)
 
-            def replay(e, steps=steps):
+            def replay(e, steps=steps, actions=actions, space=space):
                 action = next(steps, None)
                 if action is None:  # the replay runs longer than the solution did: hold still
                     action = torch.zeros(1, actions[0].shape[-1])

@@ -22,7 +22,7 @@ import torch
 from asymdex_ms.agents.arm_kinematics import ArmChain
 from asymdex_ms.agents.kinova_gen3 import IK_TOLERANCE, KinovaGen3AbilityLeft, KinovaGen3AllegroRight
 from asymdex_ms.assets.arm_hand import ensure_arm_hand
-from asymdex_ms.envs import se3
+from asymdex_ms.geometry import se3
 
 
 def cases(chain: ArmChain, n: int, seed: int):
@@ -97,8 +97,8 @@ def batched_kinematics(repeats: int = 50) -> list:
         q = torch.rand(n, 7, generator=torch.Generator().manual_seed(n)) * 2 - 1
         row = dict(
             envs=n,
-            ours_us=median_us(lambda: ours(q), repeats),
-            pytorch_kinematics_us=median_us(lambda: (other.forward_kinematics(q), other.jacobian(q)), repeats),
+            ours_us=median_us(lambda q=q: ours(q), repeats),
+            pytorch_kinematics_us=median_us(lambda q=q: (other.forward_kinematics(q), other.jacobian(q)), repeats),
             jacobian_difference=(ours(q) - other.jacobian(q)).abs().max().item(),
         )
         rows.append(row)

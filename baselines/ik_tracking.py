@@ -16,7 +16,7 @@ import gymnasium as gym
 import torch
 
 import asymdex_ms  # noqa: F401  (registers the envs)
-from asymdex_ms.envs import se3
+from asymdex_ms.geometry import se3
 
 
 def measure(env_id="BlockInCupArm-v1", targets=30, steps=90, seed=0) -> dict:

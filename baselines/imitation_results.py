@@ -17,7 +17,6 @@ import json
 import shutil
 from dataclasses import dataclass, field, replace
 from pathlib import Path
-from typing import Optional
 
 import numpy as np
 from provenance import provenance
@@ -34,9 +33,9 @@ class Args:
     ppo: list = field(default_factory=list)
     """PPO run directories (with --eval-freq)"""
     test_episodes: int = 50
-    json_out: Optional[str] = None
-    markdown_out: Optional[str] = None
-    ship: Optional[str] = None
+    json_out: str | None = None
+    markdown_out: str | None = None
+    ship: str | None = None
     """copy each run's picked checkpoint here as <env id>.pt"""
 
 
@@ -48,26 +47,39 @@ def wilson(successes: int, n: int, z: float = 1.96) -> tuple:
     return max(0.0, centre - half), min(1.0, centre + half)
 
 
+def run_config(run: Path) -> dict:
+    """A run's config.json, or the fields that a run's default name <env>__<space>__dagger__<seed> holds."""
+    if (run / "config.json").is_file():
+        return json.loads((run / "config.json").read_text())
+    env_id, space, kind, seed = run.name.split("__")
+    if kind != "dagger":
+        raise cli.UserError(f"{run} has no config.json and not a DAgger run's default name")
+    return dict(env_id=env_id, space=space, seed=int(seed))
+
+
 def test_run(run: Path, episodes: int) -> dict:
-    rows = list(csv.DictReader(open(run / "dagger.csv")))
+    rows = list(csv.DictReader(Path(run / "dagger.csv").read_text().splitlines()))
     if not rows:
         raise cli.UserError(f"{run} has no finished round")
+    config = run_config(run)
     best = max(rows, key=lambda r: (float(r["success_rate"]), -int(r["labelled_steps"])))
     checkpoint = run / "checkpoints" / f"round_{best['round']}.pt"
-    agent, args = ppo.load_agent(checkpoint)
     cache, key = run / "test.json", dict(round=int(best["round"]), episodes=episodes)
     cached = json.loads(cache.read_text()) if cache.exists() else {}
     if {k: cached.get(k) for k in key} == key:  # this round already tested on as many episodes
         tested = cached["result"]
+    elif not checkpoint.is_file():
+        raise cli.UserError(f"{run}: {checkpoint.name} is missing and test.json holds no test of round {best['round']}")
     else:
+        agent, args = ppo.load_agent(checkpoint)
         tested = ppo.evaluate(replace(args, seed=args.seed + 10_000), agent, episodes)  # seeds seed + 20000 + i
         cache.write_text(json.dumps(dict(key, result=tested)))
     wins = round(tested["success_rate"] * episodes)
     return dict(
         run=str(run),
-        env_id=args.env_id,
-        space=args.space,
-        seed=args.seed,
+        env_id=config["env_id"],
+        space=config["space"],
+        seed=config["seed"],
         rounds=[
             {k: float(v) if k not in ("round", "episodes", "labelled_steps") else int(v) for k, v in r.items()}
             for r in rows
@@ -75,12 +87,48 @@ def test_run(run: Path, episodes: int) -> dict:
         picked_round=int(best["round"]),
         picked_labelled_steps=int(best["labelled_steps"]),
         picked_validation_success=float(best["success_rate"]),
+        labels_to_80=next((int(r["labelled_steps"]) for r in rows if float(r["success_rate"]) >= 0.8), None),
         test_episodes=episodes,
         test_success=tested["success_rate"],
         test_interval=wilson(wins, episodes),
-        checkpoint=str(checkpoint),
+        checkpoint=str(checkpoint) if checkpoint.is_file() else None,
         minutes=sum(float(r["seconds"]) for r in rows) / 60,
     )
+
+
+def bootstrap_mean(values: list, resamples: int = 10_000, seed: int = 0) -> tuple:
+    """The mean of per-seed values and its 95% percentile-bootstrap interval (seeds resampled with replacement)."""
+    values = np.asarray(values, dtype=float)
+    draws = np.random.default_rng(seed).choice(values, size=(resamples, len(values))).mean(axis=1)
+    return float(values.mean()), (float(np.percentile(draws, 2.5)), float(np.percentile(draws, 97.5)))
+
+
+def over_seeds(results: list) -> list:
+    """Per task and space with more than one seed: test success and labels to a validation success of 0.8."""
+    groups = {}
+    for r in results:
+        groups.setdefault((r["env_id"], r["space"]), []).append(r)
+    rows = []
+    for (env_id, space), runs in sorted(groups.items()):
+        if len(runs) < 2:
+            continue
+        runs = sorted(runs, key=lambda r: r["seed"])
+        mean, interval = bootstrap_mean([r["test_success"] for r in runs])
+        reached = [r["labels_to_80"] for r in runs if r["labels_to_80"] is not None]
+        rows.append(
+            dict(
+                env_id=env_id,
+                space=space,
+                seeds=[r["seed"] for r in runs],
+                test_success=[r["test_success"] for r in runs],
+                test_mean=mean,
+                test_interval=interval,
+                labels_to_80=[r["labels_to_80"] for r in runs],
+                labels_to_80_mean=float(np.mean(reached)) if len(reached) == len(runs) else None,
+                largest_labelled_steps=[r["rounds"][-1]["labelled_steps"] for r in runs],
+            )
+        )
+    return rows
 
 
 def bc_row(path: Path) -> dict:
@@ -91,8 +139,8 @@ def bc_row(path: Path) -> dict:
 
 
 def ppo_row(run: Path) -> dict:
-    config = json.loads((run / "config.json").read_text())
-    evals = list(csv.DictReader(open(run / "eval.csv")))
+    config = run_config(run)
+    evals = list(csv.DictReader(Path(run / "eval.csv").read_text().splitlines()))
     return dict(
         run=str(run),
         env_id=config["env_id"],
@@ -103,9 +151,28 @@ def ppo_row(run: Path) -> dict:
     )
 
 
-def markdown(results: list, bcs: list, ppos: list, meta: dict) -> str:
+def markdown(results: list, seeds: list, bcs: list, ppos: list, meta: dict) -> str:
     lines = [
         f"Made by `{meta['command']}` at commit `{meta['commit']}` on {meta['date']} ({meta['machine']}).",
+        "",
+        "### DAgger over seeds",
+        "",
+        "| task | space | seeds | test success per seed | mean [95% bootstrap CI over seeds] | "
+        "labelled steps to 0.8 validation success per seed (- never, of the most labelled) |",
+        "|---|---|---|---|---|---|",
+    ]
+    for r in seeds:
+        low, high = r["test_interval"]
+        per_seed = " ".join(f"{x:.2f}" for x in r["test_success"])
+        labels = " ".join(
+            f"{x:,}" if x is not None else f"- (of {n:,})"
+            for x, n in zip(r["labels_to_80"], r["largest_labelled_steps"], strict=True)
+        )
+        lines.append(
+            f"| {r['env_id']} | {r['space']} | {len(r['seeds'])} | {per_seed} | "
+            f"{r['test_mean']:.2f} [{low:.2f}, {high:.2f}] | {labels} |"
+        )
+    lines += [
         "",
         "### DAgger",
         "",
@@ -156,17 +223,18 @@ def main(args: Args) -> list:
     for run in runs:
         results.append(test_run(run, args.test_episodes))
         print(json.dumps({k: v for k, v in results[-1].items() if k != "rounds"}), flush=True)
-        if args.ship:
+        if args.ship and results[-1]["checkpoint"]:
             Path(args.ship).mkdir(parents=True, exist_ok=True)
             shutil.copyfile(results[-1]["checkpoint"], Path(args.ship) / f"{results[-1]['env_id']}.pt")
+    seeds = over_seeds(results)
     bcs, ppos = [bc_row(p) for p in args.bc], [ppo_row(Path(r)) for r in args.ppo]
     meta = provenance("python baselines/imitation_results.py (see args)")
     if args.json_out:
         Path(args.json_out).write_text(
-            json.dumps(dict(meta, args=vars(args), dagger=results, bc=bcs, ppo=ppos), indent=1)
+            json.dumps(dict(meta, args=vars(args), dagger=results, dagger_over_seeds=seeds, bc=bcs, ppo=ppos), indent=1)
         )
     if args.markdown_out:
-        Path(args.markdown_out).write_text(markdown(results, bcs, ppos, meta))
+        Path(args.markdown_out).write_text(markdown(results, seeds, bcs, ppos, meta))
     return results
 
 

@@ -1,7 +1,7 @@
 """Plot training curves (return and success) of runs side by side, from their progress.csv, and the deterministic
 evaluations during training (``--eval-freq``) from their eval.csv where there is one.
 
-python baselines/plot_learning.py runs/learn_asymdex runs/learn_sym --out baselines/learning_BlockInCup-v1.png
+python baselines/plot_learning.py runs/learn_asymdex runs/learn_sym --out docs/results/learning/learning_Switch-v1.png
 """
 
 import csv
@@ -20,13 +20,13 @@ import tyro  # noqa: E402
 class Args:
     runs: tyro.conf.Positional[tuple[str, ...]]
     """run directories (each with a progress.csv)"""
-    out: Path = Path("baselines/learning.png")
+    out: Path = Path("docs/results/learning/learning.png")
     smooth: int = 10
     """moving-average window, in logged updates with finished episodes"""
 
 
 def curve(run: Path, key: str, smooth: int):
-    rows = [r for r in csv.DictReader(open(run / "progress.csv")) if r[key] != ""]
+    rows = [r for r in csv.DictReader(Path(run / "progress.csv").read_text().splitlines()) if r[key] != ""]
     steps = np.array([float(r["global_step"]) for r in rows])
     values = np.array([float(r[key]) for r in rows])
     k = max(1, min(smooth, len(values)))
@@ -35,7 +35,7 @@ def curve(run: Path, key: str, smooth: int):
 
 def evaluations(run: Path):
     """(env steps, success rates) of the evaluations during training; empty for a run without ``--eval-freq``."""
-    rows = list(csv.DictReader(open(run / "eval.csv"))) if (run / "eval.csv").exists() else []
+    rows = list(csv.DictReader(Path(run / "eval.csv").read_text().splitlines())) if (run / "eval.csv").exists() else []
     return [float(r["global_step"]) for r in rows], [float(r["success_rate"]) for r in rows]
 
 
@@ -44,7 +44,7 @@ def main(args: Args):
     evaluated = any(evaluations(run)[0] for run in runs)
     fig, axes = plt.subplots(1, 3 if evaluated else 2, figsize=(15 if evaluated else 10, 3.5))
     for run in runs:
-        for ax, key in zip(axes, ("return", "success_once")):
+        for ax, key in zip(axes, ("return", "success_once"), strict=True):
             ax.plot(*curve(run, key, args.smooth), label=run.name)
             ax.set_title(f"rollout {key} (moving mean, {args.smooth} updates)")
         if evaluated and evaluations(run)[0]:

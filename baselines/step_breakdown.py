@@ -1,6 +1,6 @@
 """Where a CPU control step's time goes, and the highest PhysX share ManiSkill's own step leaves room for.
 
-    python baselines/step_breakdown.py --env-ids Switch-v1 TwistLid-v1 --json-out baselines/step_breakdown.json
+    python baselines/step_breakdown.py --env-ids Switch-v1 TwistLid-v1 --json-out docs/results/speed/step_breakdown.json
 
 One env, one space (asymdex by default), uniform random actions, as ``python -m asymdex_ms.bench`` steps it. Each
 task is stepped twice from the same seed, each time in a fresh env (PhysX keeps contact caches across resets):
@@ -26,7 +26,6 @@ import dataclasses
 import json
 import time
 from dataclasses import dataclass, field
-from typing import Optional
 
 import gymnasium as gym
 import torch
@@ -37,6 +36,7 @@ import asymdex_ms  # noqa: F401  (registers the envs)
 from asymdex_ms import cli
 from asymdex_ms.bench import timed
 from asymdex_ms.envs import bimanual
+from asymdex_ms.envs.registry import asymdex_env_ids
 from asymdex_ms.envs.spaces import SPACES
 
 PARTS = ("physics", "controllers", "base_tracking", "eq1", "task")
@@ -52,7 +52,7 @@ class Args:
     """timed control steps per run"""
     seed: int = 0
     """the episode and random-action seed"""
-    json_out: Optional[str] = None
+    json_out: str | None = None
     """also write the rows as JSON to this file"""
 
 
@@ -60,7 +60,7 @@ def _sim_state(env) -> torch.Tensor:
     return common.flatten_state_dict(env.unwrapped.scene.get_sim_state(), use_torch=True).clone()
 
 
-def _run(env, steps: int, seed: int, timers: dict, replay: Optional[dict] = None) -> dict:
+def _run(env, steps: int, seed: int, timers: dict, replay: dict | None = None) -> dict:
     """Step ``env`` from a seeded reset with seeded random actions; an episode's end resets it (untimed: the timers
     too). Returns the seconds in ``env.step``, what ManiSkill's ``_step_action`` was handed at each step, the steps
     after which it reset, the sim state before each reset and at the end, and the generators' states before each
@@ -166,9 +166,9 @@ def breakdown(env_id: str, space: str, steps: int, seed: int) -> dict:
 
 
 def main(args: Args) -> list:
-    unknown = [e for e in args.env_ids if e not in cli.asymdex_env_ids()]
+    unknown = [e for e in args.env_ids if e not in asymdex_env_ids()]
     if unknown:
-        raise cli.UserError(f"unknown env ids {unknown}; valid: {cli.asymdex_env_ids()}")
+        raise cli.UserError(f"unknown env ids {unknown}; valid: {asymdex_env_ids()}")
     if args.space not in SPACES:
         raise cli.UserError(f"unknown space {args.space!r}; valid: {sorted(SPACES)}")
     if args.steps < 1:

@@ -18,7 +18,6 @@ import tempfile
 import time
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Optional
 
 import torch
 import tyro
@@ -36,7 +35,7 @@ class Args:
     steps: int = 4096
     """env steps for each part"""
     sim_backend: str = "cpu"
-    json_out: Optional[str] = None
+    json_out: str | None = None
     """also write the figures as JSON to this file"""
 
 
@@ -72,7 +71,9 @@ def training(train_args: ppo.Args) -> tuple:
     try:
         with tempfile.TemporaryDirectory() as tmp:
             run = ppo.train(dataclasses.replace(train_args, runs_dir=tmp))
-            per_update = [float(r["steps_per_s"]) for r in csv.DictReader(open(Path(run) / "progress.csv"))]
+            per_update = [
+                float(r["steps_per_s"]) for r in csv.DictReader((Path(run) / "progress.csv").read_text().splitlines())
+            ]
     finally:
         Envs.step = step
     return len(per_update) / sum(1.0 / s for s in per_update), stepping[1] / stepping[0]

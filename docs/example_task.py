@@ -1,4 +1,4 @@
-"""A minimal AsymDex task, as an example of the one file a new task is (README, "Adding a task").
+"""A minimal AsymDex task, as an example of the one file a new task is (docs/adding_a_task.md).
 
 Copy it to ``asymdex_ms/envs/tasks/touch_cap.py``, make its start grasps with
 ``python -m asymdex_ms.envs.grasps --env-id TouchCap-v1`` and run the tests: they find the new task by themselves.
@@ -10,8 +10,8 @@ are BottleCap-v1's; the task, its success and its reward are its own. A task wit
 import torch
 from mani_skill.utils.registration import register_env
 
-from asymdex_ms.envs.bimanual import world_point
 from asymdex_ms.envs.tasks.bottle_cap import BottleCapEnv
+from asymdex_ms.geometry.poses import world_point
 
 
 @register_env("TouchCap-v1", max_episode_steps=100)

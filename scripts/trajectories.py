@@ -6,20 +6,25 @@
 Each AsymDex env, in every space, is reset with seeds 0 and 1 and stepped with seeded uniform random actions
 (one CPU env). Tasks with a tabletop start are also run from the table: in the grasp phase (``phase="grasp"``),
 handed over to the interaction phase after 20 steps, and in the interaction phase from the start. Per step, the
-observation, reward, success and failure are recorded; the file holds them as lists, and the comparison asks for
-equality to the last bit (CPU PhysX in one process is deterministic).
+observation, reward, success and failure are recorded; the file holds a SHA-256 of each trajectory's values and
+the machine it was recorded on, and the comparison asks for equality to the last bit (CPU PhysX in one process is
+deterministic; another CPU, or other versions of torch, SAPIEN or ManiSkill, can round differently).
+``tests/data/trajectories.json`` is the reference ``tests/test_trajectories.py`` compares with on such a machine.
 """
 
 import argparse
+import hashlib
 import json
+import os
 import sys
+from pathlib import Path
 
 import gymnasium as gym
 import torch
 from mani_skill.utils.registration import REGISTERED_ENVS
 
 import asymdex_ms  # noqa: F401  (registers the envs)
-from asymdex_ms.cli import asymdex_env_ids
+from asymdex_ms.envs.registry import asymdex_env_ids
 
 SPACES = ("sym", "asym", "rel", "asymdex")
 
@@ -53,6 +58,28 @@ def record(steps: int = 30, seeds=(0, 1)) -> dict:
     return runs
 
 
+def machine() -> dict:
+    """What a recording's bits depend on besides the code: the CPU, the cores torch uses, the versions."""
+    import mani_skill
+    import sapien
+
+    cpu = next(
+        (
+            line.split(":", 1)[1].strip()
+            for line in Path("/proc/cpuinfo").read_text().splitlines()
+            if line.startswith("model name")
+        ),
+        "?",
+    )
+    versions = dict(torch=torch.__version__, sapien=sapien.__version__, mani_skill=mani_skill.__version__)
+    return dict(cpu=cpu, cores=os.cpu_count(), torch_threads=torch.get_num_threads(), **versions)
+
+
+def digests(runs: dict) -> dict:
+    """A SHA-256 per trajectory of its values' exact decimal forms."""
+    return {key: hashlib.sha256(json.dumps(rows).encode()).hexdigest() for key, rows in runs.items()}
+
+
 def main(argv=None):
     parser = argparse.ArgumentParser(prog="python scripts/trajectories.py", description=__doc__.splitlines()[0])
     parser.add_argument("--out", help="write the trajectories to this JSON file")
@@ -63,14 +90,17 @@ def main(argv=None):
         parser.error("give one of --out or --compare")
     if args.compare:
         try:
-            before = json.load(open(args.compare))
+            before = json.loads(Path(args.compare).read_text())
         except (OSError, ValueError) as e:
             parser.error(f"cannot read {args.compare}: {e}")
-    runs = record(args.steps)
+    runs = digests(record(args.steps))
     if args.out:
-        json.dump(runs, open(args.out, "w"))
+        Path(args.out).write_text(json.dumps(dict(machine=machine(), steps=args.steps, trajectories=runs), indent=1))
         print(f"wrote {len(runs)} trajectories to {args.out}")
         return 0
+    if before["machine"] != machine():
+        print(f"note: recorded on {before['machine']}, this is {machine()}: bits may differ for that reason alone")
+    before = before["trajectories"]
     differ = sorted(k for k in set(before) | set(runs) if before.get(k) != runs.get(k))
     for key in differ:
         print(f"differs: {key}")

@@ -8,8 +8,8 @@ import pytest
 import torch
 from conftest import TABLE_TASKS
 
-from asymdex_ms.envs import se3
 from asymdex_ms.envs.relative_control import relative_pose
+from asymdex_ms.geometry import se3
 from asymdex_ms.grasp import acquisition
 from asymdex_ms.grasp.pregrasp import close_and_lift, load_pregrasps
 
@@ -43,6 +43,7 @@ def test_objects_rest_on_the_table_with_each_hand_at_its_pregrasp(env_factory, e
 
 
 @pytest.mark.parametrize("env_id,roles", TABLE_TASKS)
+@pytest.mark.slow
 def test_annotated_pregrasp_and_a_closing_lift_every_object(env_factory, env_id, roles):
     """Sanity of the annotations and the physics: the scripted closing lifts each object and holds it through
     the lift on every seed, and the firm-grasp test passes on at least 3 of 4 (where it does not, the object
@@ -264,6 +265,7 @@ def test_grasp_actions_are_finger_targets(env_factory):
     )
 
 
+@pytest.mark.slow
 def test_show_renders_an_image_per_annotation(tmp_path):
     import imageio.v2 as imageio
 
@@ -278,6 +280,7 @@ def test_show_renders_an_image_per_annotation(tmp_path):
         show.show(show.Args(env_id="Stack-v1", out_dir=tmp_path))
 
 
+@pytest.mark.slow
 def test_search_reports_the_score_of_the_candidate_it_saves(tmp_path, capsys):
     from asymdex_ms.grasp import search
     from asymdex_ms.grasp.pregrasp import PreGrasp

@@ -9,8 +9,8 @@ from conftest import NO_RANDOMIZATION
 from asymdex_ms.agents.arm_kinematics import ArmChain
 from asymdex_ms.agents.kinova_gen3 import IK_TOLERANCE, KinovaGen3AbilityLeft, KinovaGen3AllegroRight
 from asymdex_ms.assets.arm_hand import ensure_arm_hand
-from asymdex_ms.envs import se3
 from asymdex_ms.envs.randomization import FRICTION_RANGE, OBSERVATION_NOISE
+from asymdex_ms.geometry import se3
 
 
 @pytest.fixture(scope="module")
@@ -37,6 +37,7 @@ def test_arm_kinematics_match_the_simulator(arm_env, role):
         assert se3.rotation_error(q, link.q).norm() < 1e-4
 
 
+@pytest.mark.slow
 def test_ik_tracks_feasible_targets(arm_env):
     """Random feasible base targets (the pose at random joint angles near the start) are reached by the
     velocity-capped IK within 1 mm / 0.01 rad in at most 2 s of control steps; prints median / 95th."""
@@ -109,6 +110,7 @@ def test_unreachable_targets_degrade_gracefully(env_factory):
     assert (agent.robot.get_qvel()[:, agent.root_qpos_index].abs() < 2.0).all()  # the arm is calm
 
 
+@pytest.mark.slow
 def test_ability_fingers_follow_their_linkage(env_factory):
     env = env_factory("Pour-v1", space="sym", **NO_RANDOMIZATION)
     env.reset(seed=0)
@@ -118,7 +120,7 @@ def test_ability_fingers_follow_their_linkage(env_factory):
     u._finger_target["facilitating"][0, hand.action_joint_names.index("index_q1")] = 0.8
     for _ in range(40):
         env.step(torch.zeros(env.action_space.shape))
-    q = dict(zip(hand.hand_joint_names, hand.hand_qpos()[0].tolist()))
+    q = dict(zip(hand.hand_joint_names, hand.hand_qpos()[0].tolist(), strict=True))
     assert q["index_q2"] == pytest.approx(1.05851325 * q["index_q1"] + 0.72349796, abs=0.05)
 
 
@@ -139,12 +141,12 @@ def test_beans_are_counted_only_inside_the_facilitating_cup(env_factory):
     slots = u.bean_slots()[:5] * torch.tensor([2.0, 2.0, 1.0])  # the facilitating cup is wider
     from mani_skill.utils.structs.pose import Pose
 
-    for bean, slot in zip(u.beans[:5], slots):
+    for bean, slot in zip(u.beans[:5], slots, strict=True):
         bean.set_pose(Pose.create_from_pq(u.cup_f.pose.p + se3.quaternion_apply(u.cup_f.pose.q, slot[None])))
     assert u.beans_in_facilitating_cup()[0] == 5
     # beans still in the small cup do not count when it is dipped into the big one
     u.cup_d.set_pose(u.cup_f.pose)
-    for bean, slot in zip(u.beans[:5], u.bean_slots()[:5]):
+    for bean, slot in zip(u.beans[:5], u.bean_slots()[:5], strict=True):
         bean.set_pose(Pose.create_from_pq(u.cup_f.pose.p + se3.quaternion_apply(u.cup_f.pose.q, slot[None])))
     assert u.beans_in_facilitating_cup()[0] == 0
 

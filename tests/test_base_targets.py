@@ -5,7 +5,7 @@ import pytest
 import torch
 from conftest import NO_RANDOMIZATION, make
 
-from asymdex_ms.envs import se3
+from asymdex_ms.geometry import se3
 
 PUSH_STEPS = 100  # at 0.01 m a step: 1 m of commanded motion, the hand meets the cup or the ground long before
 

@@ -17,8 +17,9 @@ from torch.overrides import TorchFunctionMode
 import asymdex_ms
 from asymdex_ms import vec_env
 from asymdex_ms.agents import kinova_gen3
-from asymdex_ms.envs import se3
-from asymdex_ms.envs.bimanual import ArmStart, BimanualEnv, bounded_lead
+from asymdex_ms.envs.bimanual import BimanualEnv, bounded_lead
+from asymdex_ms.envs.episode import ArmStart
+from asymdex_ms.geometry import se3
 from asymdex_ms.solutions import SOLUTIONS
 
 PACKAGE, TORCH = os.path.dirname(asymdex_ms.__file__), os.path.dirname(torch.__file__)
@@ -39,12 +40,12 @@ WAITS = {
 }  # and a copy to a device (Tensor.to, copy_): from the host, it waits for the GPU's queue
 # The functions of the package that may do so, each for a reason that holds on the GPU sim:
 ALLOWED = {
-    ("envs/se3.py", "on"),  # once per constant and device
-    ("envs/se3.py", "constant"),  # once per constant and device
+    ("geometry/se3.py", "on"),  # once per constant and device
+    ("geometry/se3.py", "constant"),  # once per constant and device
     ("agents/hand_agent.py", "set_drive_targets"),  # the CPU sim's branch; the GPU sim's is ManiSkill's
     ("agents/arm_kinematics.py", "_solve_one"),  # the CPU sim's single env (pinocchio)
     ("agents/arm_kinematics.py", "<genexpr>"),  # in _solve_one
-    ("envs/se3.py", "maybe_any"),  # asks only on the CPU
+    ("geometry/se3.py", "maybe_any"),  # asks only on the CPU
     ("envs/bimanual.py", "_refuse_nan"),  # on the host for a host action; the GPU check measures it for a GPU one
     ("envs/bimanual.py", "_checked_action"),  # a host action's one copy to the sim device
 }
@@ -164,7 +165,7 @@ def test_the_batched_ik_gives_each_env_what_it_gives_that_env_alone(arm_env):
     assert not waits.calls, dict(waits.calls)
     for i in range(n):
         alone = chain._solve_batched(q[i : i + 1], goal_p[i : i + 1], goal_R[i : i + 1], 5, (0.0005, 0.002), 0.05)
-        for a, b in zip(batched, alone):
+        for a, b in zip(batched, alone, strict=True):
             assert torch.allclose(a[i : i + 1], b, atol=1e-6), i
 
 
@@ -192,6 +193,7 @@ def test_a_restored_step_counter_is_back_on_the_envs_device():
 
 
 @pytest.mark.parametrize("env_id", ALL_TASKS)
+@pytest.mark.slow
 def test_the_gpu_contact_buffers_hold_what_an_env_makes_at_any_num_envs(env_factory, env_id):
     cls = REGISTERED_ENVS[env_id].cls
     for n in (1, 4096):
@@ -237,7 +239,7 @@ def test_the_robots_overlap_nothing_when_the_sim_is_set_up(env_factory, monkeypa
     assert not overlaps, overlaps[:10]
     env.reset(seed=0)
     u = env.unwrapped
-    for agent, pose in zip(u.agent.agents, u.robot_poses):
+    for agent, pose in zip(u.agent.agents, u.robot_poses, strict=True):
         root = agent.robot.root.pose
         assert torch.allclose(root.p, torch.tensor(pose.p)) and torch.allclose(root.q, torch.tensor(pose.q))
 
@@ -278,6 +280,7 @@ def test_cap_held_reads_every_finger_in_one_contact_query(env_factory, monkeypat
 
 
 @pytest.mark.parametrize("env_id", ALL_TASKS)
+@pytest.mark.slow
 def test_the_gpu_sims_branches_give_what_the_cpu_sims_give(env_factory, monkeypatch, env_id):
     """Where the CPU sim skips work that nothing needs (``se3.maybe_any`` false), the GPU sim always does it, as a
     ``torch.where``: forced here, the same episode gives the same observations, rewards and infos, to the bit."""
@@ -293,7 +296,7 @@ def test_the_gpu_sims_branches_give_what_the_cpu_sims_give(env_factory, monkeypa
     on_the_cpu = episode()
     monkeypatch.setattr(se3, "maybe_any", lambda mask: True)
     on_the_gpu = episode()
-    for t, ((obs, reward, info), (obs_g, reward_g, info_g)) in enumerate(zip(on_the_cpu, on_the_gpu)):
+    for t, ((obs, reward, info), (obs_g, reward_g, info_g)) in enumerate(zip(on_the_cpu, on_the_gpu, strict=True)):
         assert torch.equal(obs, obs_g) and torch.equal(reward, reward_g), t
         assert all(torch.equal(info[k], info_g[k]) for k in info), (
             t,

@@ -78,6 +78,7 @@ def test_other_tools_refuse_bad_input_in_one_line(capsys, tmp_path):
     assert "--candidates and --seeds must be at least 1" in _error_line(capsys, search, ["--seeds", "0"])
 
 
+@pytest.mark.slow
 def test_render_names_the_video_after_the_env(tmp_path, monkeypatch):
     monkeypatch.chdir(tmp_path)
     summary = render.record(render.Args(env_id="Switch-v1", steps=1))

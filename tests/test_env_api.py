@@ -5,8 +5,8 @@ import pytest
 import torch
 from conftest import ALL_TASKS, ARM_TASKS, NO_RANDOMIZATION, SHADOW_TASKS, make
 
-from asymdex_ms.envs.poses import world_pose
 from asymdex_ms.envs.spaces import ROLES, SPACES
+from asymdex_ms.geometry.poses import world_pose
 
 PAPER_DIMS = {"sym": (176, 52), "asym": (108, 32), "rel": (163, 46), "asymdex": (88, 26)}
 # Appendix D (Allegro facilitating hand, as in the paper's simulation), and with the Ability hand (10 observed,
@@ -28,6 +28,7 @@ def test_paper_dimensions(env_factory, env_id, space):
 
 @pytest.mark.parametrize("env_id", ARM_TASKS)
 @pytest.mark.parametrize("hand", list(ARM_DIMS))
+@pytest.mark.slow
 def test_arm_task_dimensions(env_factory, env_id, hand):
     for space, dims in ARM_DIMS[hand].items():
         env = env_factory(env_id, space=space, facilitating_hand=hand)
@@ -36,6 +37,7 @@ def test_arm_task_dimensions(env_factory, env_id, hand):
 
 
 @pytest.mark.parametrize("space", list(PAPER_DIMS))
+@pytest.mark.slow
 def test_state_dict_names_the_flat_state(env_factory, space):
     flat = env_factory(space=space)
     named = env_factory(space=space, obs_mode="state_dict")
@@ -100,6 +102,7 @@ def test_camera_observations(env_factory, obs_mode):
 
 
 @pytest.mark.parametrize("env_id", ALL_TASKS)
+@pytest.mark.slow
 def test_render_rgb_array(env_factory, env_id):
     env = env_factory(env_id, render_mode="rgb_array")
     env.reset(seed=0)
@@ -118,6 +121,7 @@ def _rollout(env, seed, steps=15):
 
 
 @pytest.mark.parametrize("env_id", ALL_TASKS)
+@pytest.mark.slow
 def test_seeded_reset_is_deterministic(env_factory, env_id):
     """Same seed: the same start state; and from a fresh env, the same trajectory, bit for bit, with the
     task's default domain randomization (noise is drawn from a generator seeded by reset).
@@ -166,7 +170,7 @@ def test_first_steps_are_calm(env_factory, env_id):
         for _ in range(10):
             obs, *_ = env.step(torch.zeros(env.action_space.shape))
         assert torch.isfinite(obs).all()
-        for obj, p in zip((u.dominant_object, u.facilitating_object), start):
+        for obj, p in zip((u.dominant_object, u.facilitating_object), start, strict=True):
             assert (obj.pose.p - p).norm() < 0.02, (seed, obj.name)
 
 
@@ -219,9 +223,9 @@ def test_both_floating_bases_are_tracked_in_one_call_as_each_alone(env_factory):
     unit = torch.nn.functional.normalize
     poses = [(torch.rand(1, 3, generator=g), unit(torch.randn(1, 4, generator=g))) for _ in ROLES]
     assert agents[0].tracks_like(agents[1])
-    both = agents[0].track_base(torch.cat(roots), *(torch.cat(x) for x in zip(*poses)))
+    both = agents[0].track_base(torch.cat(roots), *(torch.cat(x) for x in zip(*poses, strict=True)))
     for i, agent in enumerate(agents):
-        for alone, row in zip(agent.track_base(roots[i], *poses[i]), both):
+        for alone, row in zip(agent.track_base(roots[i], *poses[i]), both, strict=True):
             assert torch.equal(alone, row[i : i + 1])
     arm = env_factory("TwistLid-v1").unwrapped
     assert not arm.dominant.tracks_like(arm.facilitating) and not agents[0].tracks_like(arm.dominant)

@@ -20,6 +20,7 @@ def _rows(run_dir):
     return list(csv.DictReader(open(run_dir / "progress.csv")))
 
 
+@pytest.mark.slow
 def test_a_tiny_grid_writes_its_table_and_curves_resumes_a_killed_trial_and_skips_finished_ones(tmp_path):
     out = tmp_path / "grid"
     killed = out / "trials" / f"{TASK}__sym__1"
@@ -57,9 +58,10 @@ def _lock_holder(lock: Path):
     return None
 
 
+@pytest.mark.slow
 def test_a_trial_whose_process_dies_is_rerun_by_ray(tmp_path):
     """As when a node is lost or a trial is killed for memory: Ray reruns the trial (--max-retries) in the same grid
-    command. By hand, a worker node of a 3-node cluster removed mid-trial gave the same (README)."""
+    command. By hand, a worker node of a 3-node cluster removed mid-trial gave the same (docs/experiments.md)."""
     out = tmp_path / "grid"
     run_dir = out / "trials" / f"{TASK}__sym__1"
     killed = []
@@ -103,12 +105,13 @@ def test_grid_user_errors_are_one_line(capsys, argv, message):
 
 
 def test_a_config_file_sets_the_grid_and_flags_given_override_it():
-    argv = ["table1", "--config", "baselines/experiments/table1_cpu.json", "--seeds", "1"]
+    argv = ["table1", "--config", "table1_cpu", "--seeds", "1"]
     args = experiments.with_config(experiments.Args(grid="table1", config=argv[2], seeds=1), argv)
     assert (args.seeds, args.spaces, args.total_timesteps, args.num_steps) == (1, ["sym", "asymdex"], 32768, 128)
     assert len(experiments.check(args)) == 4 * 2 * 1  # Table 1's four tasks
 
 
+@pytest.mark.slow
 def test_a_tiny_table2_trains_each_method_s_stages_and_evaluates_the_pipeline(tmp_path):
     out = tmp_path / "table2"
     args = experiments.Args(grid="table2", tasks=[TASK], methods=["monolithic", "asymdex"], seeds=1,
@@ -128,7 +131,7 @@ def test_the_table_bolds_each_row_s_best_ties_alike_and_no_row_of_zeros(tmp_path
     results = {
         experiments.Trial(task, space, 1).name: {"evaluation": {"success_rate": rate}}
         for task, pair in rates.items()
-        for space, rate in zip(("sym", "asymdex"), pair)
+        for space, rate in zip(("sym", "asymdex"), pair, strict=True)
     }
     table = experiments.write_table("table1", list(rates), ["sym", "asymdex"], 1, results, tmp_path)
     assert table.read_text().splitlines()[2:] == [

@@ -6,7 +6,7 @@ import torch
 from mani_skill.utils.geometry.rotation_conversions import random_quaternions
 
 from asymdex_ms.agents import floating_base
-from asymdex_ms.envs import se3
+from asymdex_ms.geometry import se3
 
 
 def orientation_error(q_joints, target_q):

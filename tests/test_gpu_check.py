@@ -17,6 +17,7 @@ from asymdex_ms import gpu_check
 ROOT = Path(__file__).resolve().parent.parent
 
 
+@pytest.mark.slow
 def test_the_dry_run_runs_every_stage_on_one_task_and_a_ppo_run(tmp_path):
     env = dict(os.environ, PY=sys.executable, OUT=str(tmp_path))
     done = subprocess.run(
@@ -67,6 +68,7 @@ def test_the_log_scan_fails_on_physx_overflow_lines_and_passes_without(tmp_path)
     assert done.returncode == 0 and result["physx_overflow_lines"] == []
 
 
+@pytest.mark.slow
 def test_a_failing_stage_is_recorded_and_the_check_goes_on(tmp_path, monkeypatch, capsys):
     def broken(env, sizes):
         raise RuntimeError("the friction stage broke")

@@ -15,10 +15,10 @@ import torch
 from conftest import ALL_TASKS
 
 from asymdex_ms.agents.shadow_hand import ShadowHand
-from asymdex_ms.envs import se3
 from asymdex_ms.envs.bimanual import ROLES
 from asymdex_ms.envs.relative_control import relative_pose
 from asymdex_ms.envs.spaces import SPACES
+from asymdex_ms.geometry import se3
 
 SECONDS, POSITION_AMPLITUDE, ROTATION_AMPLITUDE = 3.0, 0.08, 0.4
 # The arms turn a hand at most ~1.2 rad/s (Kinova's joint velocity limits): their rotations are kept within it.
@@ -76,6 +76,7 @@ def _drift_while_moving(env, seed, moving):
 
 @pytest.mark.parametrize("env_id", ALL_TASKS)
 @pytest.mark.parametrize("seed", [0, 1])
+@pytest.mark.slow
 def test_grasps_hold_while_the_bases_move(env_factory, env_id, seed):
     env = env_factory(env_id, space="sym")
     worst = held_drift(env, seed)
@@ -89,6 +90,7 @@ def test_grasps_hold_while_the_bases_move(env_factory, env_id, seed):
 
 
 @pytest.mark.parametrize("env_id", ALL_TASKS)
+@pytest.mark.slow
 def test_grasps_hold_at_rest_in_every_space(env_factory, env_id):
     """With zero actions the start grasps hold in all four spaces (the spaces act on different
     targets, so a grasp's targets must not depend on which are acted)."""

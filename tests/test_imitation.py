@@ -48,7 +48,7 @@ def test_a_state_labelled_in_two_spaces_moves_the_targets_the_same_way(env_facto
             assert converted.shape == target.action_space.shape and bool(exact.all())
             v._step_action(converted)
             u._step_action(action)
-            for a, b in zip(_targets(u), _targets(v)):
+            for a, b in zip(_targets(u), _targets(v), strict=True):
                 assert torch.allclose(a, b, atol=2e-6), (t, float((a - b).abs().max()))
         else:
             source.step(action)
@@ -78,6 +78,7 @@ def _recorded_states(demo) -> dict:
 
 
 @pytest.mark.parametrize("space", list(SPACES))
+@pytest.mark.slow
 def test_converted_actions_replay_the_recorded_episodes(env_factory, demos, space):
     meta = json.loads(demos.with_suffix(".json").read_text())
     with h5py.File(demos) as file:
@@ -110,6 +111,7 @@ def test_bc_regenerates_the_recorded_observations_in_the_demos_own_space(env_fac
         assert torch.equal(actions, torch.from_numpy(np.asarray(demo["actions"]))) and inexact == 0
 
 
+@pytest.mark.slow
 def test_fitting_lowers_the_loss_on_labelled_states():
     generator = torch.Generator().manual_seed(0)
     obs = torch.randn(512, 6, generator=generator)
@@ -130,6 +132,7 @@ def bc_policy(demos, tmp_path_factory):
     return result, runs / "Switch-v1__sym__bc3__1" / "checkpoints" / "latest.pt"
 
 
+@pytest.mark.slow
 def test_bc_writes_a_policy_that_ppo_evaluates(bc_policy):
     result, checkpoint = bc_policy
     assert result["num_demos"] == 3 and result["held_out"] == 1 and np.isfinite(result["val_loss"])
@@ -138,6 +141,7 @@ def test_bc_writes_a_policy_that_ppo_evaluates(bc_policy):
     assert evaluated["episodes"] == 1 and evaluated["success_rate"] in (0.0, 1.0)
 
 
+@pytest.mark.slow
 def test_ppo_from_an_imitation_start_fits_the_critic_before_the_actor_moves(bc_policy, tmp_path):
     _, checkpoint = bc_policy
     start = torch.load(checkpoint, weights_only=True)["agent"]
@@ -161,7 +165,7 @@ def test_a_dagger_round_then_a_resumed_one(tmp_path):
     steps = first["rows"][0]["labelled_steps"]
     assert first["rows"][0]["expert_share"] == 1.0 and steps > 0
     resumed = dagger.main(dagger.Args(resume=str(run), rounds=1))
-    rows = list(csv.DictReader(open(run / "dagger.csv")))
+    rows = list(csv.DictReader(Path(run / "dagger.csv").read_text().splitlines()))
     assert [int(r["round"]) for r in rows] == [0, 1] and int(rows[1]["labelled_steps"]) > steps
     assert resumed["rows"][-1]["expert_share"] == pytest.approx(0.5, abs=0.25)  # beta 0.5 in round 1
     state = torch.load(run / "checkpoints" / "latest.pt", weights_only=True)

@@ -73,7 +73,7 @@ def test_every_link_matches_kinovas_kinematics(arm):
     for q in [np.zeros(7), *rng.uniform(-2.2, 2.2, size=(5, 7))]:
         arm.set_qpos(q)
         T = np.eye(4)
-        for i, (name, (xyz, rpy)) in enumerate(zip(LINKS, KINOVA_ORIGINS)):
+        for i, (name, (xyz, rpy)) in enumerate(zip(LINKS, KINOVA_ORIGINS, strict=True)):
             T = T @ _transform(xyz, rpy, q[i] if i < 7 else 0.0)
             pose = links[name].entity_pose
             assert np.allclose(pose.p, T[:3, 3], atol=1e-4), (name, q)

@@ -46,6 +46,7 @@ def _flat(group, prefix=""):
 
 
 @pytest.mark.parametrize("env_id", ALL_TASKS)
+@pytest.mark.slow
 def test_replay_trajectory_by_env_states_and_by_actions(tmp_path, env_id):
     recorded = _record(tmp_path, env_id)
     meta = json.loads(recorded.with_suffix(".json").read_text())

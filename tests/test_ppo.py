@@ -59,7 +59,7 @@ def test_the_trainer_bootstraps_successes_by_default(tmp_path, monkeypatch, boot
     monkeypatch.setattr(ppo, "compute_gae", gae)
     args = _toy_args(tmp_path, total_timesteps=128 * 2, env_kwargs={"success_radius": "1.0"})
     ppo.train(replace(args, bootstrap_success=bootstrap_success))
-    dead_ends, ends = map(sum, zip(*seen))
+    dead_ends, ends = map(sum, zip(*seen, strict=True))
     assert ends > 0  # with a 1 m goal radius, random actions succeed often
     assert (dead_ends == 0) if bootstrap_success else (dead_ends > 0), seen  # without: each success is one
 
@@ -115,7 +115,7 @@ def test_the_update_starts_from_the_policy_that_acted(tmp_path):
     """With a learning rate too small to move the weights, the probability ratio stays 1: the update's
     log-probabilities are the rollout's (the normalizer must not change between the two)."""
     run = ppo.train(_toy_args(tmp_path, learning_rate=1e-12, desired_kl=0.0, total_timesteps=128 * 3))
-    kls = [float(r["kl"]) for r in csv.DictReader(open(Path(run) / "progress.csv"))]
+    kls = [float(r["kl"]) for r in csv.DictReader((Path(run) / "progress.csv").read_text().splitlines())]
     assert len(kls) == 3 and max(abs(k) for k in kls) < 1e-9, kls  # 2e-6 when the normalizer was updated first
 
 
@@ -140,6 +140,7 @@ def _params(run_dir):
     return state["agent"], state["global_step"]
 
 
+@pytest.mark.slow
 def test_resume_gives_the_same_parameters(tmp_path):
     caller = torch.get_num_threads()
     torch.set_num_threads(1)  # a run must not depend on its caller's thread count (the agent's init rounds by it)
@@ -153,15 +154,16 @@ def test_resume_gives_the_same_parameters(tmp_path):
     b, steps_b = _params(halves)
     assert steps_a == steps_b == 128 * 6
     assert all(torch.equal(a[k], b[k]) for k in a), [k for k in a if not torch.equal(a[k], b[k])]
-    rows = list(csv.DictReader(open(halves / "progress.csv")))
+    rows = list(csv.DictReader(Path(halves / "progress.csv").read_text().splitlines()))
     assert [int(r["update"]) for r in rows] == list(range(1, 7))
 
 
 def _returns(run_dir):
-    rows = [r for r in csv.DictReader(open(Path(run_dir) / "progress.csv")) if r["return"]]
+    rows = [r for r in csv.DictReader((Path(run_dir) / "progress.csv").read_text().splitlines()) if r["return"]]
     return np.array([float(r["return"]) for r in rows])
 
 
+@pytest.mark.slow
 def test_learns_a_cheap_task(tmp_path, seed=1):
     run = ppo.train(_toy_args(tmp_path, seed=seed, total_timesteps=16_384, num_steps=128, minibatch_size=128))
     returns = _returns(run)
@@ -195,6 +197,7 @@ def _evaluated_once(run):
 
 
 @pytest.mark.parametrize("space", ["sym", "asym", "rel", "asymdex"])
+@pytest.mark.slow
 def test_short_run_on_block_in_cup(tmp_path, space):
     run = ppo.train(
         ppo.Args(
@@ -216,7 +219,7 @@ def test_short_run_on_block_in_cup(tmp_path, space):
         "cpu",
         64,
     )
-    assert len(list(csv.DictReader(open(run / "progress.csv")))) == 2
+    assert len(list(csv.DictReader(Path(run / "progress.csv").read_text().splitlines()))) == 2
     assert any(name.startswith("events.out.tfevents") for name in os.listdir(run))
     if space == "asymdex":  # the evaluation repeats itself and records its first episode
         _evaluated_twice(run, capture_video=True)
@@ -225,6 +228,7 @@ def test_short_run_on_block_in_cup(tmp_path, space):
         _evaluated_once(run)
 
 
+@pytest.mark.slow
 def test_training_records_a_clip_at_each_evaluation(tmp_path):
     run = ppo.train(
         ppo.Args(
@@ -245,6 +249,7 @@ def test_training_records_a_clip_at_each_evaluation(tmp_path):
 
 
 @pytest.mark.parametrize("env_id", [t for t in ALL_TASKS if t != "BlockInCup-v1"])
+@pytest.mark.slow
 def test_short_run_on_each_other_task(tmp_path, env_id):
     run = ppo.train(
         ppo.Args(env_id=env_id, runs_dir=str(tmp_path), num_envs=1, num_steps=32, total_timesteps=64, sim_backend="cpu")
@@ -276,7 +281,8 @@ def _start_trainer(tmp_path, name, *flags):
         *flags,
     ]
     log = tmp_path / f"{name}.log"
-    proc = subprocess.Popen(cmd, env=env, stdout=open(log, "w"), stderr=subprocess.STDOUT)
+    with open(log, "w") as out:  # the child keeps its own copy of the descriptor
+        proc = subprocess.Popen(cmd, env=env, stdout=out, stderr=subprocess.STDOUT)
     return proc, log
 
 
@@ -292,6 +298,7 @@ def _wait_for_rows(run_dir, rows, proc):
 
 
 @pytest.mark.parametrize("stop, exit_status", [(signal.SIGINT, 130), (signal.SIGTERM, 143)])
+@pytest.mark.slow
 def test_a_stopped_run_saves_and_exits_as_a_shell_reports_it(tmp_path, stop, exit_status):
     proc, log = _start_trainer(tmp_path, "stopped")
     _wait_for_rows(tmp_path / "stopped", 2, proc)
@@ -308,6 +315,7 @@ def test_a_stopped_run_saves_and_exits_as_a_shell_reports_it(tmp_path, stop, exi
     assert _params(resumed)[1] == steps + 128
 
 
+@pytest.mark.slow
 def test_a_killed_run_resumes_without_logging_an_update_twice(tmp_path):
     # checkpoints every 5 updates, the kill after 6 rows: the trainer may run a few updates on before the kill
     # lands (the toy env is fast) and still not reach the next checkpoint at 10
@@ -317,10 +325,14 @@ def test_a_killed_run_resumes_without_logging_an_update_twice(tmp_path):
     proc.wait(timeout=60)
     saved = ppo.load_checkpoint(tmp_path / "killed" / "checkpoints" / "latest.pt")["update"]
     assert saved % 5 == 0
-    logged = [int(r["update"]) for r in csv.DictReader(open(tmp_path / "killed" / "progress.csv"))]
+    logged = [
+        int(r["update"]) for r in csv.DictReader(Path(tmp_path / "killed" / "progress.csv").read_text().splitlines())
+    ]
     assert max(logged) > saved  # the log ran ahead of the checkpoint
     ppo.train(ppo.Args(resume=str(tmp_path / "killed"), total_timesteps=(saved + 2) * 128))
-    rows = [int(r["update"]) for r in csv.DictReader(open(tmp_path / "killed" / "progress.csv"))]
+    rows = [
+        int(r["update"]) for r in csv.DictReader(Path(tmp_path / "killed" / "progress.csv").read_text().splitlines())
+    ]
     assert rows == list(range(1, saved + 3))
     from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
 
@@ -370,6 +382,7 @@ def test_cpu_workers_see_the_trainer_s_environment_as_it_is_when_they_start(monk
         envs.close()
 
 
+@pytest.mark.slow
 def test_a_second_trainer_on_the_same_run_is_refused(tmp_path):
     proc, _ = _start_trainer(tmp_path, "busy")
     try:
@@ -410,12 +423,13 @@ def test_a_diverging_update_keeps_the_last_good_checkpoint(tmp_path):
     assert all(torch.isfinite(v).all() for v in state["agent"].values() if v.is_floating_point())
 
 
+@pytest.mark.slow
 def test_evaluations_during_training_are_logged_keep_the_best_and_leave_the_run_unchanged(tmp_path):
     plain = ppo.train(_toy_args(tmp_path, exp_name="plain"))
     evaluated = ppo.train(_toy_args(tmp_path, exp_name="evaluated", eval_freq=2, num_eval_episodes=3))
     a, b = _params(plain)[0], _params(evaluated)[0]
     assert all(torch.equal(a[k], b[k]) for k in a)  # the evaluations take nothing from the training's randomness
-    rows = list(csv.DictReader(open(evaluated / "eval.csv")))
+    rows = list(csv.DictReader(Path(evaluated / "eval.csv").read_text().splitlines()))
     assert [int(r["update"]) for r in rows] == [2, 4, 6] and all(r["episodes"] == "3" for r in rows)
     best = max(rows, key=lambda r: (float(r["success_rate"]), float(r["return"])))
     state = ppo.load_checkpoint(evaluated / "checkpoints" / "best.pt")
@@ -426,7 +440,7 @@ def test_evaluations_during_training_are_logged_keep_the_best_and_leave_the_run_
         _toy_args(tmp_path, exp_name="halves", eval_freq=2, num_eval_episodes=3, total_timesteps=128 * 3)
     )
     ppo.train(ppo.Args(resume=str(halves), total_timesteps=128 * 6))
-    assert [int(r["update"]) for r in csv.DictReader(open(halves / "eval.csv"))] == [2, 4, 6]
+    assert [int(r["update"]) for r in csv.DictReader(Path(halves / "eval.csv").read_text().splitlines())] == [2, 4, 6]
 
 
 def test_periodic_checkpoints_are_kept(tmp_path):
@@ -437,8 +451,8 @@ def test_periodic_checkpoints_are_kept(tmp_path):
 
 
 def test_resume_on_a_real_task_restores_the_envs_exactly(tmp_path):
-    """What resume guarantees on a simulated task (README, "Resuming a run"), here one with observation noise: two
-    fresh runs with the same seed are the same, through auto-resets; a restored env shows the observation the
+    """What resume guarantees on a simulated task (docs/training.md, "Resuming a run"), here one with observation
+    noise: two fresh runs with the same seed are the same, through auto-resets; a restored env shows the observation the
     original showed, ends its episode at the same step and starts the next episode in the same state, noise included.
     (Within an episode the continuation may drift: PhysX's contact warm start is in no state.)"""
     g = torch.Generator().manual_seed(0)
@@ -455,7 +469,7 @@ def test_resume_on_a_real_task_restores_the_envs_exactly(tmp_path):
             if t == 2:
                 state = a.get_state()
         assert run_a[5][4].all()  # both envs' episodes ended at step 6 and were reset
-        assert all(torch.equal(x[0], y[0]) for x, y in zip(run_a, run_b))  # fresh same-seed envs agree
+        assert all(torch.equal(x[0], y[0]) for x, y in zip(run_a, run_b, strict=True))  # fresh same-seed envs agree
         # the restored observation, to float32's last bit: set_state recomputes link poses from the joint positions,
         # which can round differently from the simulated ones (6e-8 with the dominant arm rooted 1.59 m away)
         assert torch.allclose(b.set_state(state), run_a[2][0], rtol=0.0, atol=1e-6)

@@ -6,8 +6,8 @@ import pytest
 import torch
 from mani_skill.utils.geometry.rotation_conversions import random_quaternions
 
-from asymdex_ms.envs import se3
 from asymdex_ms.envs.relative_control import relative_pose, split_relative_command
+from asymdex_ms.geometry import se3
 
 
 def random_poses(n, generator, scale=0.5):

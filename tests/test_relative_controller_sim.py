@@ -5,8 +5,8 @@ import math
 import pytest
 import torch
 
-from asymdex_ms.envs import se3
 from asymdex_ms.envs.relative_control import relative_pose
+from asymdex_ms.geometry import se3
 
 COMMAND = torch.tensor([[0.6, -0.4, 0.5, 0.3, -0.2, 0.4]])  # asymdex relative_base action, held 20 steps
 

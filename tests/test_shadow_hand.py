@@ -64,7 +64,7 @@ class ShadowHandsTestEnv(BaseEnv):
         self.stand = builder.build_kinematic(name="stand")
 
     def _initialize_episode(self, env_idx, options):
-        for agent, pose in zip(self.agent.agents, (RIGHT_POSE, LEFT_POSE)):
+        for agent, pose in zip(self.agent.agents, (RIGHT_POSE, LEFT_POSE), strict=True):
             agent.robot.set_pose(pose)
             agent.robot.set_qpos(agent.keyframes["rest"].qpos)
         if self.with_object:
@@ -97,7 +97,7 @@ def hands(env):
 def step(env, right=None, left=None, n=1):
     action = {
         f"{agent.uid}-{i}": np.zeros((1, 27)) if a is None else np.asarray(a, dtype=np.float32)[None]
-        for i, (agent, a) in enumerate(zip(hands(env), (right, left)))
+        for i, (agent, a) in enumerate(zip(hands(env), (right, left), strict=True))
     }
     for _ in range(n):
         env.step(action)
@@ -175,7 +175,7 @@ def test_coupling_ratio_matches_mjcf_tendons():
     for j0, j1 in J0_TO_J1.items():
         (tendon,) = [t for t in shared.iter("fixed") if t.get("name") == f"robot0:T_{j1}c"]
         coef = {j.get("joint").removeprefix("robot0:"): float(j.get("coef")) for j in tendon}
-        assert COUPLING_RATIO == pytest.approx(-coef[j1] / coef[j0])  # coef0 * J0 + coef1 * J1 = 0
+        assert pytest.approx(-coef[j1] / coef[j0]) == COUPLING_RATIO  # coef0 * J0 + coef1 * J1 = 0
     assert (wheels.fetch_wheel(GYMNASIUM_ROBOTICS) / STL_DIR / "palm.stl").is_file()
 
 
@@ -187,7 +187,7 @@ def test_agents_build_with_27_dim_actions(env):
         assert agent.robot.max_dof == 31
         assert len(agent.keyframes["rest"].qpos) == 31
         lo, hi = agent.robot.get_qlimits()[0].T
-        assert torch.all((lo <= 0) & (0 <= hi))  # the rest keyframe is within the joint limits
+        assert torch.all((lo <= 0) & (hi >= 0))  # the rest keyframe is within the joint limits
         assert agent.base_link.name == "forearm" and agent.palm_link.name == "palm"
         assert list(agent.tip_links) == ["fftip", "mftip", "rftip", "lftip", "thtip"]
         assert all(bool(link.disable_gravity.all()) for link in agent.robot.links)
@@ -224,7 +224,7 @@ def test_no_sag_with_zero_actions(env):
     step(env, n=60)  # 1 s
     for agent in (right, left):
         now = [link.pose.p for link in (agent.base_link, *agent.tip_links.values())]
-        assert max((p - p0).norm().item() for p, p0 in zip(now, start[agent])) < 1e-3
+        assert max((p - p0).norm().item() for p, p0 in zip(now, start[agent], strict=True)) < 1e-3
 
 
 def test_base_follows_joint_targets(env):
@@ -235,7 +235,7 @@ def test_base_follows_joint_targets(env):
     action[:7] = target
     step(env, right=action, n=60)
     q = (1, 0, 0, 0)
-    for axis, angle in zip(([0, 0, 1], [1, 0, 0], [0, 1, 0], [0, 0, 1]), target[3:]):
+    for axis, angle in zip(([0, 0, 1], [1, 0, 0], [0, 1, 0], [0, 0, 1]), target[3:], strict=True):
         q = qmult(q, axangle2quat(axis, angle))
     pose = right.base_link.pose.sp
     assert np.allclose(pose.p, RIGHT_POSE.p + target[:3], atol=1e-3)
@@ -249,8 +249,8 @@ def test_coupled_joints_follow_j1_in_free_air(env):
     action = np.zeros(27)
     action[COUPLED] = [0.3, 0.6, 0.9, 1.5]  # FFJ1, MFJ1, RFJ1, LFJ1; LFJ0 would be 1.71 > its limit 1.571
     step(env, right=action, n=30)
-    q = dict(zip(ShadowHand.hand_joint_names, right.robot.get_qpos()[0, right.hand_qpos_index].tolist()))
-    for (j0, j1), j1_target in zip(J0_TO_J1.items(), action[COUPLED]):
+    q = dict(zip(ShadowHand.hand_joint_names, right.robot.get_qpos()[0, right.hand_qpos_index].tolist(), strict=True))
+    for (j0, j1), j1_target in zip(J0_TO_J1.items(), action[COUPLED], strict=True):
         assert q[j1] == pytest.approx(j1_target, abs=0.01)
         assert q[j0] == pytest.approx(min(COUPLING_RATIO * j1_target, 1.571), abs=0.01)
     assert right.robot.joints_map["LFJ0"].drive_target[0].item() == pytest.approx(1.571)
@@ -277,7 +277,7 @@ def test_grasp_holds_object_and_coupling_under_load():
     fingers[[3, 5, 7, 10]] = 1.57  # FFJ2, MFJ2, RFJ2, LFJ2: curl the fingers around the box
     action[COUPLED] = 1.4  # J1 targets; the box blocks the middle phalanges
     step(env, right=action, n=40)
-    q = dict(zip(ShadowHand.hand_joint_names, right.robot.get_qpos()[0, right.hand_qpos_index].tolist()))
+    q = dict(zip(ShadowHand.hand_joint_names, right.robot.get_qpos()[0, right.hand_qpos_index].tolist(), strict=True))
     assert any(q[j1] < 1.3 for j1 in J0_TO_J1.values())  # the box blocks some J1 ...
     for j0 in J0_TO_J1:  # ... and every J0 still tracks its clamped target 1.571 under load
         assert right.robot.joints_map[j0].drive_target[0].item() == pytest.approx(1.571)

@@ -13,12 +13,13 @@ from conftest import make
 from mani_skill.trajectory import replay_trajectory
 
 from asymdex_ms import solve
-from asymdex_ms.envs import se3
 from asymdex_ms.envs.relative_control import relative_pose
+from asymdex_ms.geometry import se3
 from asymdex_ms.solutions import SOLUTIONS
 
 
 @pytest.mark.parametrize("env_id", sorted(SOLUTIONS))
+@pytest.mark.slow
 def test_the_reference_solution_succeeds(env_id, capsys):
     result = solve.main(solve.Args(env_id=env_id, episodes=2, seed=0))
     assert result["successes"] == 2
@@ -79,6 +80,7 @@ def test_the_small_cup_is_nested_and_the_big_one_stays_in_its_grasp():
     assert slip < 0.01
 
 
+@pytest.mark.slow
 def test_the_beans_are_poured_and_a_dip_does_not_count(monkeypatch):
     """Pour-v1's success is a pour: the small cup ends tipped past horizontal with the beans in the big cup, which
     stays upright. The same solution without its tip lowers the upright small cup into the big one's mouth: that
@@ -161,6 +163,7 @@ def test_the_lid_is_turned_by_the_middle_fingertip_alone_not_the_wrist():
     assert first_reward < 1e-3 and min(reward_in_contact) > 0.05  # seed 0: 3e-9, then 0.074-0.080
 
 
+@pytest.mark.slow
 def test_solve_records_successful_demonstrations_that_replay(tmp_path):
     solve.main(solve.Args(env_id="BottleCap-v1", episodes=2, seed=0, record_dir=tmp_path))
     trajectory = tmp_path / "BottleCap-v1.h5"

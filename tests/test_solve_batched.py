@@ -166,6 +166,7 @@ def test_one_env_runs_through_the_same_loop_and_reports_its_seeds(capsys):
     assert lines[-1] == "success rate 1.00 (2/2)"
 
 
+@pytest.mark.slow
 def test_recorded_episodes_end_at_their_first_end_and_replay(tmp_path):
     """The trajectories hold each episode up to its end, with the seeds and steps reported, and replay with their
     success from the seed alone and along the recorded states."""

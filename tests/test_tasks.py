@@ -1,10 +1,11 @@
 """What is particular to each task: its objects behave physically and its success reads simulated state."""
 
+import pytest
 import sapien
 import torch
 
-from asymdex_ms.envs import se3
 from asymdex_ms.envs.relative_control import relative_pose
+from asymdex_ms.geometry import se3
 
 
 def _clear_the_hands(u):
@@ -100,7 +101,7 @@ def test_switch_button_turns_only_when_pressed(env_factory):
 
 def test_switch_press_counts_only_while_the_facilitating_hand_holds_the_switch(env_factory):
     """The rocker pressed over on a switch that slides out of the opened facilitating hand is no success: the sym
-    policies' "successes" of the Switch-v1 learning check were mostly such presses (README)."""
+    policies' "successes" of the Switch-v1 learning check were mostly such presses (docs/results/learning.md)."""
     env = env_factory("Switch-v1")
     u = env.unwrapped
 
@@ -144,6 +145,7 @@ def test_block_in_cup_cup_stands_upright_in_the_hand(env_factory):
         assert torch.rad2deg(torch.acos(axis[2].clamp(-1, 1))) < 5.0
 
 
+@pytest.mark.slow
 def test_block_in_cup_block_grasp_carries_the_block_at_full_speed(env_factory):
     """Shaken at alpha 1 (the dominant base at full speed, 10 steps each way along and about each axis), the block
     stays in the hand: the squeezing grasp. The grasp it replaced lost the block on seeds 0 and 1."""

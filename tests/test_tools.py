@@ -7,6 +7,8 @@ from pathlib import Path
 
 import imageio.v3 as iio
 import numpy as np
+import pytest
+import torch
 
 from asymdex_ms import bench, render
 
@@ -25,8 +27,17 @@ def test_bench_reports_each_space():
     rows = bench.main(bench.Args(steps=5, spaces=["asymdex", "sym"]))
     assert [r["space"] for r in rows] == ["asymdex", "sym"]
     assert all(r["steps_per_s"] > 0 and 0 < r["physx_share"] < 1 and 0 < r["base_tracking_share"] < 1 for r in rows)
+    assert all(r["torch_ops_per_step"] > 50 for r in rows)  # Eq. 1 alone is more
 
 
+def test_the_op_count_counts_operators_not_views():
+    x = torch.ones(3)
+    with bench.CountOps() as counter:
+        y = (x * 2 + 1).view(3, 1).sum()  # mul, add, sum; the view is free
+    assert counter.count == 3 and y.item() == 9
+
+
+@pytest.mark.slow
 def test_bench_beside_busy_processes_reports_the_ratio_and_the_machines_reference(capsys):
     (row,) = bench.main(bench.Args(steps=5, spaces=["asymdex"], busy=1))
     assert row["busy"] == 1 and row["busy_steps_per_s"] > 0
@@ -55,6 +66,7 @@ def _run(*args, timeout=600):
     return result.stdout
 
 
+@pytest.mark.slow
 def test_maniskill_random_action_demo():
     out = _run("mani_skill.examples.demo_random_action", "-e", "BlockInCup-v1", "-s", "0")
     # it prints the env it made (our flat action, our control mode as one string) and every step's info
@@ -64,6 +76,7 @@ def test_maniskill_random_action_demo():
     )
 
 
+@pytest.mark.slow
 def test_maniskill_benchmark_cpu_sim():
     out = _run(
         "mani_skill.examples.benchmarking.gpu_sim", "-e", "BlockInCup-v1", "--cpu-sim", "-n", "1", "-c", "pd_joint_pos"

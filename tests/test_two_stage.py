@@ -1,17 +1,16 @@
 """The two-stage pipeline and its baselines: equal budgets, and a short run of each method end to end."""
 
 import json
-from pathlib import Path
 
 import gymnasium as gym
 import pytest
 import torch
 from mani_skill.utils.registration import REGISTERED_ENVS
 
-from asymdex_ms import ppo
+from asymdex_ms import configs, ppo
 from asymdex_ms.grasp import acquisition, two_stage
 
-CONFIGS = sorted((Path(__file__).parent.parent / "baselines" / "two_stage").glob("*.json"))
+CONFIGS = sorted(configs.TWO_STAGE.glob("*.json"))
 
 
 def test_there_is_a_config_per_tabletop_task():
@@ -122,6 +121,7 @@ class _StillInteraction(torch.nn.Module):
         return torch.zeros(len(obs), self.act_dim)
 
 
+@pytest.mark.slow
 def test_pipeline_switches_on_a_firm_grasp_then_runs_the_interaction_policy():
     in_hand = gym.make("BottleCap-v1", space="asymdex", num_envs=1, sim_backend="cpu")
     obs_dim, act_dim = in_hand.observation_space.shape[-1], in_hand.action_space.shape[-1]

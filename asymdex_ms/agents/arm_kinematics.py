@@ -2,9 +2,9 @@
 
 The arm agents turn hand base pose targets (from the world actions or Eq. 1) into arm joint targets with
 ``ArmChain.solve``. The solve is torch over environments, so it runs on the GPU sim; for the CPU sim's single env
-the same steps take their kinematics from SAPIEN's pinocchio model instead, in numpy: measured side by side on
-one env (`baselines/ik_backends.py`), a control step's solve took 1534 us in torch ops (a few us each) and 244 us
-with pinocchio, and the two agree to 2e-5 rad.
+the same steps take their kinematics from SAPIEN's pinocchio model instead, in numpy: on one env the solve's
+many small torch ops cost a few us each, several times what pinocchio takes (measured: docs/results/speed.md,
+`baselines/ik_backends.py`), and the two give the same result to float32's precision.
 """
 
 import math
@@ -15,7 +15,7 @@ import numpy as np
 import torch
 from sapien.wrapper.pinocchio_model import PinocchioModel  # None where SAPIEN has none (not Linux, no pinocchio)
 
-from asymdex_ms.envs import se3
+from asymdex_ms.geometry import se3
 
 _EYE6 = torch.eye(6)
 

@@ -12,7 +12,7 @@ dozen small tensor ops), since they run every control step.
 
 import torch
 
-from asymdex_ms.envs import se3
+from asymdex_ms.geometry import se3
 
 _EYE3 = torch.eye(3)
 

@@ -24,7 +24,7 @@ COLLISION_BITS = {"right": 26, "left": 27}
 
 class _DirectCPUTargets:
     """Sets the drive targets on the CPU sim straight on SAPIEN's joints. ManiSkill's CPU path converts every
-    joint's target to a tensor and back (6 us a joint, 31 joints a Shadow hand, every control step; 0.8 us here);
+    joint's target to a tensor and back (31 joints a Shadow hand, every control step; measured: docs/results/speed.md);
     the targets set are the same float32 values. The GPU sim keeps ManiSkill's batched path."""
 
     def _initialize_joints(self):
@@ -123,7 +123,7 @@ class HandAgent(BaseAgent):
         return dict(pd_joint_pos=controllers)
 
     def _pd_config(self, joints, config_cls=_PDJointPosControllerConfig, **kwargs):
-        stiffness, damping, force_limit = (list(gains) for gains in zip(*map(self._gains, joints)))
+        stiffness, damping, force_limit = (list(gains) for gains in zip(*map(self._gains, joints), strict=True))
         return config_cls(joints, None, None, stiffness, damping, force_limit, normalize_action=False, **kwargs)
 
     def _after_loading_articulation(self):
@@ -158,7 +158,7 @@ class HandAgent(BaseAgent):
     def open_hand_qpos(self) -> dict:
         """hand joint -> its position in the open hand: every finger target at 0 (within the joint's limits),
         coupled joints where their coupling puts them."""
-        limits = dict(zip(self.robot.active_joints_map, self.robot.get_qlimits()[0].tolist()))
+        limits = dict(zip(self.robot.active_joints_map, self.robot.get_qlimits()[0].tolist(), strict=True))
         clamp = lambda joint, value: min(max(value, limits[joint][0]), limits[joint][1])  # noqa: E731
         qpos = {j: clamp(j, 0.0) for j in self.hand_joint_names if j not in self.coupled}
         for joint, (controlling, multiplier, offset) in self.coupled.items():

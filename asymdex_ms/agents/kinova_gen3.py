@@ -23,14 +23,14 @@ from asymdex_ms.agents.arm_kinematics import ArmChain
 from asymdex_ms.agents.hand_agent import HandAgent
 from asymdex_ms.assets.arm_hand import ensure_arm_hand
 from asymdex_ms.assets.kinova_gen3 import ACTUATOR_LIMITS
-from asymdex_ms.envs import se3
-from asymdex_ms.envs.poses import world_pose
+from asymdex_ms.geometry import se3
+from asymdex_ms.geometry.poses import world_pose
 
 ARM_JOINTS = [f"Actuator{i}" for i in range(1, 8)]
 # A base target further than this from what the solved joint targets reach counts as unreachable.
 REACH_TOLERANCE = (0.005, 0.02)  # m, rad
 # The IK stops once the solution is this close (m, rad): a tenth of the reach tolerance. From the previous step's
-# joint targets, one damped-least-squares step gets there in 599 of 600 solves under random actions.
+# joint targets, one damped-least-squares step nearly always gets there under random actions.
 IK_TOLERANCE = (0.0005, 0.002)
 
 
@@ -86,8 +86,8 @@ class KinovaGen3Hand(HandAgent):
         )
         unreachable = (position_error > REACH_TOLERANCE[0]) | (rotation_error > REACH_TOLERANCE[1])
         # The step to the IK's solution, shortened as a whole to what every joint's velocity limit allows: clamping
-        # each joint apart turns the step, and near the wrist singularity (joint 6 at 0) the turned steps carried
-        # the hand away from its target, 0.7 m in 40 steps in Pour-v1, at every joint's limit.
+        # each joint apart turns the step, and near the wrist singularity (joint 6 at 0) the turned steps carry
+        # the hand away from its target (0.7 m in 40 steps in Pour-v1, at every joint's limit).
         step = goal - root_target
         arm_q = root_target + step * (self.max_step / step.abs().clamp_min(1e-9)).amin(-1, keepdim=True).clamp(max=1.0)
         if se3.maybe_any(unreachable):

@@ -1,11 +1,15 @@
-"""Build all assets into the cache: `python -m asymdex_ms.assets [--force]`."""
+"""Build all assets into the cache: `python -m asymdex_ms.assets [--force]`.
+
+A command sits above every layer: it asks the env registry which tasks have procedural objects to build.
+"""
 
 import argparse
 
-from asymdex_ms.assets import cache_dir, objects
+from asymdex_ms.assets import cache_dir
 from asymdex_ms.assets.arm_hand import HANDS, ensure_arm_hand
 from asymdex_ms.assets.kinova_gen3 import ensure_kinova_gen3
 from asymdex_ms.assets.shadow_hand import ensure_shadow_hand
+from asymdex_ms.envs.registry import build_task_objects
 
 
 def main() -> None:
@@ -18,7 +22,7 @@ def main() -> None:
     print(f"kinova gen3 arm: {ensure_kinova_gen3(force=args.force)}")
     for hand in HANDS:
         print(f"kinova gen3 arm with {hand} hand: {ensure_arm_hand(hand, force=args.force)}")
-    for name, paths in objects.build_all().items():
+    for name, paths in build_task_objects().items():
         print(f"{name}: {paths['collision'].parent}")
 
 

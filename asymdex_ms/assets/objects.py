@@ -58,23 +58,3 @@ def cup(outer_radius: float, inner_radius: float, height: float, bottom: float, 
     if handle:
         params["handle"] = list(handle)
     return _cached("cup", params, _open_cup)
-
-
-def build_all() -> dict:
-    """Build (or find in the cache) the procedural objects of every registered task that has them (its
-    ``cup_paths``: one cup, or one per role): {name: paths}."""
-    from mani_skill.utils.registration import REGISTERED_ENVS
-
-    from asymdex_ms.cli import asymdex_env_ids
-
-    built = {}
-    for env_id in asymdex_env_ids():
-        task = REGISTERED_ENVS[env_id].cls
-        if not hasattr(task, "cup_paths"):
-            continue
-        paths = task.cup_paths()
-        if set(paths) <= {"dominant", "facilitating"}:
-            built.update({f"{env_id} {role} cup": role_paths for role, role_paths in paths.items()})
-        else:
-            built[f"{env_id} cup"] = paths
-    return built

@@ -33,7 +33,6 @@ reward. Everything else lives here once:
 """
 
 import inspect
-from dataclasses import dataclass
 
 import gymnasium as gym
 import numpy as np
@@ -48,11 +47,10 @@ from mani_skill.utils.structs.link import Link
 from mani_skill.utils.structs.pose import Pose
 from mani_skill.utils.structs.types import GPUMemoryConfig, SimConfig
 
-from asymdex_ms.envs import se3, spaces
+from asymdex_ms.envs import spaces
 from asymdex_ms.envs.building import place_at_rest
 from asymdex_ms.envs.episode import InHandStart, InteractionPhase, allocate_buffers, zero_buffers
 from asymdex_ms.envs.grasps import load_grasps
-from asymdex_ms.envs.poses import world_pose, world_position
 from asymdex_ms.envs.randomization import (
     ACTION_NOISE,
     FrictionRandomization,
@@ -61,6 +59,8 @@ from asymdex_ms.envs.randomization import (
 )
 from asymdex_ms.envs.relative_control import relative_pose, split_relative_command
 from asymdex_ms.envs.spaces import POSE, ROLES, Component
+from asymdex_ms.geometry import se3
+from asymdex_ms.geometry.poses import world_pose, world_position
 from asymdex_ms.grasp.phase import acquisition_for
 
 # What a base command (world or Eq. 1) moves, the kwarg ``base_targets``: the previous base target ("target", as
@@ -81,8 +81,8 @@ class BimanualEnv(BaseEnv):
     base_position_scale = 0.01  # m
     base_rotation_scale = 0.05  # rad
     # How far (m, rad) a base target may lead the real base. Free motion leads by at most 3.0 cm and 0.24 rad
-    # (bang-bang actions, every space, BlockInCup-v1, Switch-v1 and two arm tasks); a contact-blocked target ran
-    # 0.26 m ahead before this bound.
+    # (bang-bang actions, every space, BlockInCup-v1, Switch-v1 and two arm tasks); without this bound, a
+    # contact-blocked target runs 0.26 m ahead.
     max_base_lead = (0.05, 0.3)
     # What the observation holds besides poses (Shadow tasks: both, as in the paper).
     obs_joint_velocities = True
@@ -232,7 +232,7 @@ class BimanualEnv(BaseEnv):
     # ------------------------------------------------------------------ loading
     def _load_agent(self, options: dict):
         super()._load_agent(options, list(self.build_poses or self.robot_poses))
-        for agent, pose in zip(self.agent.agents, self.robot_poses):
+        for agent, pose in zip(self.agent.agents, self.robot_poses, strict=True):
             agent.robot.initial_pose = Pose.create(pose)  # where ManiSkill puts them once the sim is set up
         self._configure_phase()
 
@@ -389,7 +389,7 @@ class BimanualEnv(BaseEnv):
             for role in commanded:
                 self._base_target[role] = self.base_pose(role)
         if "relative_base" in parts:
-            for role, w in zip(ROLES, self.relative_displacements(parts["relative_base"])):
+            for role, w in zip(ROLES, self.relative_displacements(parts["relative_base"]), strict=True):
                 self._base_target[role] = se3.pose_mul(*w, *self._base_target[role])
         for role in ROLES:
             if f"{role}_base" in parts:
@@ -400,7 +400,7 @@ class BimanualEnv(BaseEnv):
         self._track_base_targets()
         agent_action = {
             uid: self._role(role).controller_action(self._base_joint_target[role], self._finger_target[role])
-            for uid, role in zip(self.agent.agents_dict, ROLES)
+            for uid, role in zip(self.agent.agents_dict, ROLES, strict=True)
         }
         super()._step_action(agent_action)
         self._prev_action = action
@@ -425,8 +425,8 @@ class BimanualEnv(BaseEnv):
         costs its small tensor ops once whatever its rows."""
         n, agents = self.num_envs, [self._role(role) for role in ROLES]
         rows = (slice(0, n), slice(n, 2 * n))  # the roles' rows, dominant first
-        target_p, target_q = (torch.cat(t) for t in zip(*(self._base_target[role] for role in ROLES)))
-        base_p, base_q = (torch.cat(t) for t in zip(*(self.base_pose(role) for role in ROLES)))
+        target_p, target_q = (torch.cat(t) for t in zip(*(self._base_target[role] for role in ROLES), strict=True))
+        base_p, base_q = (torch.cat(t) for t in zip(*(self.base_pose(role) for role in ROLES), strict=True))
         (p, q), blocked = bounded_lead(target_p, target_q, base_p, base_q, *self.max_base_lead)
         if agents[0].tracks_like(agents[1]):
             tracked = agents[0].track_base(torch.cat([self._base_joint_target[role] for role in ROLES]), p, q)
@@ -434,9 +434,9 @@ class BimanualEnv(BaseEnv):
         else:
             per_role = [
                 agent.track_base(self._base_joint_target[role], p[r], q[r])
-                for agent, role, r in zip(agents, ROLES, rows)
+                for agent, role, r in zip(agents, ROLES, rows, strict=True)
             ]
-        for role, r, (root, role_p, role_q, unreachable) in zip(ROLES, rows, per_role):
+        for role, r, (root, role_p, role_q, unreachable) in zip(ROLES, rows, per_role, strict=True):
             self._base_joint_target[role], self._base_target[role] = root, (role_p, role_q)
             self._unreachable[role], self._blocked[role] = unreachable, blocked[r]
 
@@ -776,7 +776,7 @@ class BimanualEnv(BaseEnv):
         if self.scene.gpu_sim_enabled:
             key = tuple((id(a), id(b)) for a, b in pairs)  # not names: the two hands' links share theirs
             if key not in self._contact_queries:  # pair-major: pair k of env i is row k * N + i
-                bodies = [body_pair for a, b in pairs for body_pair in zip(a._bodies, b._bodies)]
+                bodies = [body_pair for a, b in pairs for body_pair in zip(a._bodies, b._bodies, strict=True)]
                 self._contact_queries[key] = px.gpu_create_contact_pair_impulse_query(bodies)
             query = self._contact_queries[key]
             px.gpu_query_contact_pair_impulses(query)
@@ -830,60 +830,6 @@ def bounded_lead(p, q, base_p, base_q, max_p: float, max_r: float):
     p = torch.where(distance > max_p, base_p + lead * (max_p / distance.clamp_min(max_p)), p)
     bounded_q = se3.quaternion_multiply(se3.axis_angle_to_quaternion(turn * (max_r / angle.clamp_min(max_r))), base_q)
     return (p, torch.where(angle > max_r, bounded_q, q)), blocked
-
-
-def world_point(obj, local) -> torch.Tensor:
-    """(N, 3) world position of a point given in an object's frame (e.g. a cup's mouth)."""
-    p, q = world_pose(obj)
-    return p + se3.quaternion_apply(q, se3.constant(local, p).expand(len(p), -1))
-
-
-def hand_orientation(fingers, palm) -> torch.Tensor:
-    """The base orientation (wxyz) that points a hand's fingers along ``fingers`` with its palm
-    facing ``palm`` (world directions). Hand frame: fingers +z, palm facing -y (both hands)."""
-    z = torch.tensor(fingers, dtype=torch.float32)
-    y = -torch.tensor(palm, dtype=torch.float32)
-    R = torch.stack([torch.linalg.cross(y, z), y, z], dim=1)
-    return se3.axis_angle_to_quaternion(se3.rotation_vector(R[None]))[0]
-
-
-@dataclass(frozen=True)
-class HandStart:
-    """Where a hand base starts: position ~ U(low, high), orientation ``q`` rotated about the
-    forearm axis (the base's z) by ~ U(-roll, roll), as in the paper's sampling procedure."""
-
-    low: tuple
-    high: tuple
-    q: torch.Tensor
-    roll: float = 0.0
-
-    def sample(self, b: int):
-        low, high = torch.tensor(self.low), torch.tensor(self.high)
-        p = low + (high - low) * torch.rand(b, 3)
-        angle = (torch.rand(b, 1) * 2 - 1) * self.roll
-        about_forearm = se3.axis_angle_to_quaternion(angle * torch.tensor([0.0, 0.0, 1.0]))
-        return p, se3.quaternion_multiply(self.q.to(p).expand(b, -1), about_forearm)
-
-    def nominal(self):
-        """The middle of the range, not rolled: (p (1, 3), q (1, 4))."""
-        return (torch.tensor(self.low) + torch.tensor(self.high))[None] / 2, self.q[None].clone()
-
-
-@dataclass(frozen=True)
-class ArmStart:
-    """Where an arm-carried hand starts: the arm's joint angles ``q`` plus ~ U(low, high) per joint, as in
-    the paper's sampling procedure for the arm tasks (Appendix D); the hand base pose follows from them."""
-
-    q: tuple
-    low: tuple = (0.0,) * 7
-    high: tuple = (0.0,) * 7
-
-    def sample(self, b: int) -> torch.Tensor:
-        low, high = torch.tensor(self.low), torch.tensor(self.high)
-        return torch.tensor(self.q) + low + (high - low) * torch.rand(b, len(self.q))
-
-    def nominal(self) -> torch.Tensor:
-        return torch.tensor(self.q)[None]
 
 
 def _rows(x: torch.Tensor) -> torch.Tensor:

@@ -23,8 +23,8 @@ def seat_with_detent(joint: ArticulationJoint, force: float, stiffness: float = 
     (N, or N m if revolute): it stays put under small loads and gives way to a push or pull
     beyond ``force``, which it then resists with ``force``; let go, it slides back.
 
-    Measured: PhysX's joint friction scales with the joint's constraint force, and a 14 g cap slid
-    under its own weight even with coefficient 1. A pure damping drive (Coulomb-like friction) let
+    Why a spring: PhysX's joint friction scales with the joint's constraint force, so a 14 g cap slides
+    under its own weight even with coefficient 1, and a pure damping drive (Coulomb-like friction) lets
     a 5 g cap in the held bottle creep 1 cm in 0.5 s under the grasp's contact jitter. The spring
     keeps it within 0.1 mm.
     """

@@ -15,8 +15,9 @@ in general not one of Eq. 1's splits).
 
 import torch
 
-from asymdex_ms.envs import se3, spaces
+from asymdex_ms.envs import spaces
 from asymdex_ms.envs.spaces import ROLES
+from asymdex_ms.geometry import se3
 
 
 class NotExpressible(ValueError):
@@ -46,7 +47,7 @@ def commands(u, action: torch.Tensor, space: str) -> dict:
             )
     if "relative_base" in parts:
         out["relative_base"] = parts["relative_base"]
-        for role, (t, q) in zip(ROLES, u.relative_displacements(parts["relative_base"])):
+        for role, (t, q) in zip(ROLES, u.relative_displacements(parts["relative_base"]), strict=True):
             p = _reference(u, role)[0]  # W maps p to t + R p: a move of t + R p - p
             out[f"{role}_base"] = (t + se3.quaternion_apply(q, p) - p, q)
     return out

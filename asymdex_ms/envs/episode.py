@@ -15,6 +15,7 @@ from dataclasses import dataclass
 import torch
 
 from asymdex_ms.envs import spaces
+from asymdex_ms.geometry import se3
 
 
 @dataclass(frozen=True)
@@ -102,3 +103,42 @@ class InteractionPhase:
     def normalized_dense_reward(self, obs, action, info) -> torch.Tensor:
         a1, a2, _, a4 = self.env.reward_weights
         return self.dense_reward(obs, action, info) / (a1 + a2 * self.env.progress_bound + a4)
+
+
+@dataclass(frozen=True)
+class HandStart:
+    """Where a hand base starts: position ~ U(low, high), orientation ``q`` rotated about the
+    forearm axis (the base's z) by ~ U(-roll, roll), as in the paper's sampling procedure."""
+
+    low: tuple
+    high: tuple
+    q: torch.Tensor
+    roll: float = 0.0
+
+    def sample(self, b: int):
+        low, high = torch.tensor(self.low), torch.tensor(self.high)
+        p = low + (high - low) * torch.rand(b, 3)
+        angle = (torch.rand(b, 1) * 2 - 1) * self.roll
+        about_forearm = se3.axis_angle_to_quaternion(angle * torch.tensor([0.0, 0.0, 1.0]))
+        return p, se3.quaternion_multiply(self.q.to(p).expand(b, -1), about_forearm)
+
+    def nominal(self):
+        """The middle of the range, not rolled: (p (1, 3), q (1, 4))."""
+        return (torch.tensor(self.low) + torch.tensor(self.high))[None] / 2, self.q[None].clone()
+
+
+@dataclass(frozen=True)
+class ArmStart:
+    """Where an arm-carried hand starts: the arm's joint angles ``q`` plus ~ U(low, high) per joint, as in
+    the paper's sampling procedure for the arm tasks (Appendix D); the hand base pose follows from them."""
+
+    q: tuple
+    low: tuple = (0.0,) * 7
+    high: tuple = (0.0,) * 7
+
+    def sample(self, b: int) -> torch.Tensor:
+        low, high = torch.tensor(self.low), torch.tensor(self.high)
+        return torch.tensor(self.q) + low + (high - low) * torch.rand(b, len(self.q))
+
+    def nominal(self) -> torch.Tensor:
+        return torch.tensor(self.q)[None]

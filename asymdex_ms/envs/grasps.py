@@ -126,8 +126,8 @@ def synthesize(
         agent = getattr(u, role)
         base = agent.base_link.pose
         rel = torch.cat(relative_pose(base.p, base.q, obj.pose.p, obj.pose.q), dim=-1)[0]
-        qpos = dict(zip(agent.hand_joint_names, agent.hand_qpos()[0].tolist()))
-        targets = dict(zip(agent.action_joint_names, closed[role][0].tolist()))  # within the joint limits
+        qpos = dict(zip(agent.hand_joint_names, agent.hand_qpos()[0].tolist(), strict=True))
+        targets = dict(zip(agent.action_joint_names, closed[role][0].tolist(), strict=True))  # within the joint limits
         grasps[role] = asdict(Grasp(qpos, targets, rel.tolist()))
     path = grasp_file(u.grasp_name)
     env.close()

@@ -90,7 +90,7 @@ class FrictionRandomization:
         """Set the friction coefficients (len(env_idx), 2) of these envs (a new episode, or a restored state)."""
         self.friction[env_idx] = mu.to(self.friction.device)
         # Materials are host objects, one per env: a reset sets the few that it draws.
-        for env, values in zip(env_idx.tolist(), mu.tolist()):
-            for group, value in zip(self.groups, values):
+        for env, values in zip(env_idx.tolist(), mu.tolist(), strict=True):
+            for group, value in zip(self.groups, values, strict=True):
                 self.materials[group][env].static_friction = value
                 self.materials[group][env].dynamic_friction = value

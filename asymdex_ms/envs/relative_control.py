@@ -17,7 +17,7 @@ facilitating hand).
 
 import torch
 
-from asymdex_ms.envs import se3
+from asymdex_ms.geometry import se3
 
 
 def relative_pose(frame_p, frame_q, p, q):

@@ -14,8 +14,8 @@ the space picks and orders them, so the flat ``state`` observation is the concat
 ``state_dict`` entries in the order listed here.
 """
 
+from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Callable, Optional
 
 import torch
 
@@ -42,7 +42,7 @@ class Component:
 
     observe: Callable[[], torch.Tensor]
     size: int
-    noise: Optional[str]
+    noise: str | None
 
 
 @dataclass(frozen=True)

@@ -7,7 +7,7 @@ import sapien
 import torch
 from mani_skill.utils.building import actors
 
-from asymdex_ms.envs import se3
+from asymdex_ms.geometry import se3
 
 # The scripted lift (control steps at 60 Hz): the base waits while the fingers close, rises straight up by
 # ``LIFT_CLEARANCE``, then moves and turns to where the interaction phase starts.

@@ -11,11 +11,11 @@ starts, and the reward is R_rel_pos + R_rel_rot. ``env.hand_over()`` switches to
 import torch
 from mani_skill.utils.structs.pose import Pose
 
-from asymdex_ms.envs import se3
 from asymdex_ms.envs.building import place_at_rest
 from asymdex_ms.envs.episode import Buffer
-from asymdex_ms.envs.poses import world_pose, world_position
 from asymdex_ms.envs.spaces import POSE, ROLES, Component
+from asymdex_ms.geometry import se3
+from asymdex_ms.geometry.poses import world_pose, world_position
 from asymdex_ms.grasp import acquisition
 from asymdex_ms.grasp.pregrasp import load_pregrasps
 

@@ -11,7 +11,7 @@ Candidate 0 is the starting annotation itself, so the search never returns anyth
 import json
 from dataclasses import asdict, dataclass, replace
 from pathlib import Path
-from typing import Literal, Optional
+from typing import Literal
 
 import gymnasium as gym
 import numpy as np
@@ -27,7 +27,7 @@ class Args:
     """a task with a tabletop start: BlockInCup-v1 or BottleCap-v1"""
     role: Literal["dominant", "facilitating"] = "facilitating"
     """the hand whose pre-grasp is searched"""
-    start: Optional[Path] = None
+    start: Path | None = None
     """a JSON file with one annotation to start from (default: the task's)"""
     candidates: int = 50
     """candidates tried, the first being the starting annotation"""
@@ -64,7 +64,7 @@ def score(env, role: str, annotation: PreGrasp, seeds: int) -> tuple:
     firm, lifts = 0, []
     for seed in range(seeds):
         # a rebuilt scene: PhysX keeps contact state across a plain reset, and a score would depend on the
-        # candidates scored before it (the saved one then scored 0/1 firm in a fresh env instead of 1/1)
+        # candidates scored before it (a candidate firm in a fresh env can then score 0)
         env.reset(seed=seed, options=dict(reconfigure=True))
         obj = getattr(u, f"{role}_object")
         rest = obj.pose.p[0, 2].item()
@@ -83,7 +83,7 @@ def search(args: Args) -> dict:
     u = env.unwrapped
     start = PreGrasp(**json.loads(args.start.read_text())) if args.start else u.acquisition.pregrasps[args.role]
     agent = getattr(u, args.role)
-    limits = dict(zip(agent.robot.active_joints_map, agent.robot.get_qlimits()[0].tolist()))
+    limits = dict(zip(agent.robot.active_joints_map, agent.robot.get_qlimits()[0].tolist(), strict=True))
     rng = np.random.default_rng(args.search_seed)
     best = None
     for i in range(args.candidates):

@@ -17,7 +17,7 @@ from mani_skill.utils.registration import REGISTERED_ENVS
 
 import asymdex_ms  # noqa: F401  (registers the envs)
 from asymdex_ms import cli
-from asymdex_ms.envs import se3
+from asymdex_ms.geometry import se3
 from asymdex_ms.grasp.pregrasp import close_and_lift
 
 
@@ -46,8 +46,7 @@ def _render_at(env, role: str) -> np.ndarray:
 
 def show(args: Args) -> list:
     paths = []
-    if args.env_id not in cli.asymdex_env_ids():
-        raise cli.UserError(f"unknown env id {args.env_id!r}; valid: {cli.asymdex_env_ids()}")
+    cli.check_asymdex_env_id(args.env_id)
     roles = list(REGISTERED_ENVS[args.env_id].cls.table_starts)
     if not roles:
         raise cli.UserError(f"{args.env_id} has no tabletop start (no pre-grasp annotations)")

@@ -1,8 +1,8 @@
 """Grasp, then interact (Sec. 4.4 and 5.3): train each method's stages with the same total number of env
 interactions, and evaluate the whole pipeline from the table.
 
-A config (``baselines/two_stage/<env-id>.json``) gives the total budget and, per method, its stages and their
-shares of it:
+A config (a file, or a packaged one by env id: ``asymdex_ms/configs/two_stage/<env-id>.json``) gives the total
+budget and, per method, its stages and their shares of it:
 
 - ``grasp``: a grasp policy for one hand (``grasp_roles``), in the env's grasp phase (Appendix B);
   its actions are finger targets, so it explores with a smaller initial std (``"ppo": {"init_log_std": -2.0}``:
@@ -20,20 +20,20 @@ the lift finished, each object 5 cm above where it rested and steady in its hand
 succeeds if it switched and the task then succeeds within the task's episode length. A monolithic run is
 evaluated on its own env (success at any step of ``GRASP_STEPS`` + the task's length).
 
-    python -m asymdex_ms.grasp.two_stage train --config baselines/two_stage/BottleCap-v1.json --method asymdex
+    python -m asymdex_ms.grasp.two_stage train --config BottleCap-v1 --method asymdex
     python -m asymdex_ms.grasp.two_stage evaluate --run runs/two_stage/BottleCap-v1__asymdex__1
 """
 
 import json
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Literal, Optional
+from typing import Literal
 
 import gymnasium as gym
 import numpy as np
 import torch
 
-from asymdex_ms import cli, ppo
+from asymdex_ms import cli, configs, ppo
 from asymdex_ms.grasp import acquisition
 
 STAGE_KINDS = ("grasp", "interaction", "monolithic")
@@ -44,16 +44,19 @@ class Stage:
     name: str
     kind: str
     timesteps: int
-    space: Optional[str] = None  # the space of an interaction or monolithic stage (the grasp phase has its own)
+    space: str | None = None  # the space of an interaction or monolithic stage (the grasp phase has its own)
     env_kwargs: dict = field(default_factory=dict)
     ppo: dict = field(default_factory=dict)  # PPO arguments of this stage that differ from the trainer's defaults
 
 
-def load_config(path: str) -> dict:
-    if not Path(path).is_file():
-        raise cli.UserError(f"--config {path}: no such file")
+def load_config(config: str) -> dict:
+    """A two-stage config from a file, or a packaged one by its env id (``asymdex_ms/configs/two_stage/``)."""
     try:
-        config = json.loads(Path(path).read_text())
+        path = configs.resolve(config, configs.TWO_STAGE)
+    except FileNotFoundError as error:
+        raise cli.UserError(f"--config {error}") from None
+    try:
+        config = json.loads(path.read_text())
     except json.JSONDecodeError as error:
         raise cli.UserError(f"--config {path} is not valid JSON ({error})") from None
     for method, stages in config["methods"].items():
@@ -104,12 +107,12 @@ class Train:
     """Train every stage of one method (a stage already trained is skipped; an interrupted one resumes)."""
 
     config: str
-    """the method's config, e.g. baselines/two_stage/BottleCap-v1.json"""
+    """the method's config: a file, or a packaged one by env id (BottleCap-v1, BlockInCup-v1)"""
     method: str = "asymdex"
     """a method of the config: asymdex, 2-stage-sym or monolithic in the shipped ones"""
-    total_timesteps: Optional[int] = None
+    total_timesteps: int | None = None
     """env steps for all the method's stages together; default: the config's"""
-    num_envs: Optional[int] = None
+    num_envs: int | None = None
     """parallel envs per stage; default as in asymdex_ms.ppo"""
     num_steps: int = 32
     """PPO rollout length per env per update"""
@@ -123,9 +126,9 @@ class Train:
     """log every stage to Weights & Biases too (asymdex_ms.ppo's --track), grouped by the run"""
     wandb_project: str = "asymdex_ms"
     """with --track: the W&B project"""
-    wandb_entity: Optional[str] = None
+    wandb_entity: str | None = None
     """with --track: the W&B entity"""
-    wandb_group: Optional[str] = None
+    wandb_group: str | None = None
     """with --track: the stages' W&B group is <wandb-group>/<run name> (default: the run's name)"""
 
 

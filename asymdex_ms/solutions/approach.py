@@ -3,7 +3,7 @@ steering an object to a point above a cup's mouth."""
 
 import torch
 
-from asymdex_ms.envs import se3
+from asymdex_ms.geometry import se3
 
 CLEAR = 0.2  # m: closer than this to the cup's axis, the object rises before it moves across
 LEVEL = 0.02  # m: "below the goal's height"

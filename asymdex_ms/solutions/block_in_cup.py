@@ -4,13 +4,13 @@ Planned in P_f (the cup's frame), where the relative command acts (Eq. 1), so bo
 chase the cup. The block's measured position is steered to a point on the cup's axis above the rim (near the cup,
 rising first: ``approach.rising_first``). The hand keeps its orientation relative to the cup. Over the mouth the
 dominant fingers open at 0.03 rad per step and the block drops in (opened at the full 0.1 rad per step, they fling
-the block sideways: 2/10 on seeds 0-9).
+the block sideways).
 """
 
 import torch
 
-from asymdex_ms.envs import se3
 from asymdex_ms.envs.relative_control import relative_pose
+from asymdex_ms.geometry import se3
 from asymdex_ms.solutions.approach import asymdex_action, in_frame, rising_first
 
 CARRY, RELEASE = range(2)

@@ -10,8 +10,8 @@ the cap off along the bottle axis. The grip holds the cap by friction between tw
 
 import torch
 
-from asymdex_ms.envs import se3
 from asymdex_ms.envs.relative_control import relative_pose
+from asymdex_ms.geometry import se3
 from asymdex_ms.solutions.approach import asymdex_action, finger_action, orientation, perpendicular
 
 ALIGN, INSERT, SQUEEZE, PULL = range(4)
@@ -63,7 +63,7 @@ class BottleCapSolution:
 
     def _advance(self, position_error, rotation_error):
         """Next phase: aligned (1 cm, 0.05 rad; at most 70 steps), inserted (4 mm; at most 15), squeezed (6 steps).
-        Aligning from 0.72-0.74 m away takes ~55 steps: cut at 50, 3 of seeds 0-19 missed the cap."""
+        Aligning from 0.72-0.74 m away takes ~55 steps, so a cut at 50 can miss the cap."""
         self.since += 1
         done = torch.stack(
             [

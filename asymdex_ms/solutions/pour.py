@@ -11,8 +11,8 @@ rim-to-rim test.
 
 import torch
 
-from asymdex_ms.envs import se3
 from asymdex_ms.envs.relative_control import relative_pose
+from asymdex_ms.geometry import se3
 from asymdex_ms.solutions.approach import asymdex_action, in_frame, rising_first
 
 CARRY, TIP, LOWER = range(3)

@@ -3,13 +3,13 @@
 Planned in P_f (the big cup's frame), where the relative command acts (Eq. 1), so both hands move. The small
 cup's measured axis is turned onto the big cup's, and its measured centre is steered to a point on that axis above
 the rim (rising first near the cup), then down the axis until it rests nested. The small cup hangs from its handle
-in the grip and swings: the steering damps its measured velocity (seeds 0-9: 6/10 without damping, the cup
-circling over the mouth; 9/10 with it).
+in the grip and swings: the steering damps its measured velocity (without damping, the cup circles over the
+mouth).
 """
 
 import torch
 
-from asymdex_ms.envs import se3
+from asymdex_ms.geometry import se3
 from asymdex_ms.solutions.approach import asymdex_action, in_frame, rising_first
 
 CARRY, LOWER = range(2)

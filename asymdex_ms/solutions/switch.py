@@ -5,13 +5,13 @@ face the switch's end face, with the index finger bent at its knuckle so that it
 other fingers straight. The base is steered so that the fingertip (a fixed point of the base frame once the finger
 is bent) stands off in front of the rocker's raised end, then goes in along the switch's axis. Steering the base
 to where it puts the fingertip, rather than the measured fingertip itself, keeps the turn and the move apart: the
-fingertip is ~0.45 m from the base, and chasing it with both turned them into an oscillation.
+fingertip is ~0.45 m from the base, and chasing it with both turns them into an oscillation.
 """
 
 import torch
 
-from asymdex_ms.envs import se3
 from asymdex_ms.envs.relative_control import relative_pose
+from asymdex_ms.geometry import se3
 from asymdex_ms.solutions.approach import asymdex_action, finger_action, in_frame, orientation, perpendicular
 
 STANDOFF, PRESS = range(2)
@@ -19,7 +19,7 @@ POINTING = dict(FFJ2=1.57)  # the index finger bent at its knuckle; the other fi
 PRESS_AT = 0.012  # m from the pivot along the rocker, towards its raised end
 GOAL_ALONG_AXIS = (0.06, -0.015)  # m in front of the rocker's top at reset: the standoff, then the press
 # Fractions of the error commanded per step. The base targets lead the bases by up to 0.24 rad, so a turn gain
-# of 0.5 or more (the command saturated) overshot into a +-0.3 rad limit cycle that never aligned (seed 2).
+# of 0.5 or more (the command saturated) overshoots into a +-0.3 rad limit cycle that can never align.
 POSITION_GAIN, TURN_GAIN = 0.3, 0.1
 
 

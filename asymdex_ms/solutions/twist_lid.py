@@ -7,13 +7,13 @@ it. From then on only the middle finger moves, in strokes: pressed on the lid, i
 fingertip across the lid (tangentially, in the opening direction), it lifts, sweeps back in the air and presses
 again. The wrist cannot do it: a relative turn is capped at 0.02 rad per step (the arm's 1.2 rad/s), 6 rad in the
 300-step episode, less than the 3 pi the task asks. The fingers turn at 0.1 rad per step; a stroke turns the lid
-about 2 rad in 28 steps (seeds 0-19: 4-5 strokes after 35-44 steps of aligning; the wrist turns < 0.06 rad).
+about 2 rad in 28 steps, while the wrist barely turns.
 """
 
 import torch
 
-from asymdex_ms.envs import se3
 from asymdex_ms.envs.relative_control import relative_pose
+from asymdex_ms.geometry import se3
 from asymdex_ms.solutions.approach import asymdex_action, finger_action, in_frame, orientation, perpendicular
 
 ALIGN, RETURN, PRESS, SWEEP, LIFT = range(5)

@@ -4,11 +4,12 @@ from mani_skill.utils.building import actors
 from mani_skill.utils.registration import register_env
 
 from asymdex_ms.assets import objects
-from asymdex_ms.envs.bimanual import BimanualEnv, HandStart, hand_orientation, world_point
+from asymdex_ms.envs.bimanual import BimanualEnv
 from asymdex_ms.envs.building import mesh_actor
+from asymdex_ms.envs.episode import HandStart
 from asymdex_ms.envs.grasps import GraspSeed
-from asymdex_ms.envs.poses import world_position
 from asymdex_ms.envs.tasks.common import CUP_ON_PALM, CUP_UPRIGHT_START, SHADOW_CUP
+from asymdex_ms.geometry.poses import hand_orientation, world_point, world_position
 from asymdex_ms.grasp.acquisition import OnTable
 
 # Dominant (right) hand: forearm vertical, fingers down, palm facing the other hand; the "axis
@@ -32,8 +33,8 @@ class BlockInCupEnv(BimanualEnv):
     **Randomizations:**
     - dominant hand base position x ~ U(0.3, 0.7), y ~ U(-0.2, 0.0), z ~ U(0.7, 1.1)
     - dominant hand base rotated about its forearm axis by U(-1.57, 1.57) rad
-    - facilitating hand base fixed at [0.548, 0.607, 0.894], turned so that the cup stands upright in it (it
-      started at [0.55, 0.6, 0.8] in the nominal pose, where the stored grasp leaves the cup tilted 18.6 deg)
+    - facilitating hand base fixed at [0.548, 0.607, 0.894], turned so that the cup stands upright in it (in
+      the nominal pose, at [0.55, 0.6, 0.8], the stored grasp leaves the cup tilted 18.6 deg)
     - block and cup start in their hands' grasps (held by contact and friction only)
     - ``start="table"``: block centre x ~ U(0.45, 0.55), y ~ U(0.0, 0.1) and cup centre x ~ U(0.5, 0.6),
       y ~ U(0.4, 0.5) on a table whose top is at 0.3 m, each turned about the vertical by U(-0.3, 0.3) rad;
@@ -43,21 +44,18 @@ class BlockInCupEnv(BimanualEnv):
     - the block centre is within 0.035 m of the cup centre (only possible with the block inside).
 
     Calibrated with the reference solution (``asymdex_ms/solutions/block_in_cup.py``: carry the block over the mouth,
-    open the hand; 54/60 on seeds 0-59, 107 steps on average over seeds 0-19 (60/60 and 105 before the control
-    path's closed forms changed the last bits of a step: such bits move the rate by up to 6 seeds in 60); ``python
-    -m asymdex_ms.solve --env-id BlockInCup-v1 --episodes 20``):
-    - the block is a 4 cm cube (it was 5 cm): a 5 cm cube wedged diagonally across the 8 cm mouth, 4.8-5.0 cm
-      above the cup's centre, and only drops within ~2 mm of the axis went in. 4 cm in 8 cm is the real-world
-      task's ratio (a 5 cm block, a 10 cm cup); even the cube's space diagonal (6.9 cm) fits the mouth. A 10 cm
-      cup was tried: the Shadow hand's palm-up grasp does not hold an 11 cm wide cup (it slides off the palm).
-    - the block grasp squeezes (the J1 targets 1.1 rad, past contact; they were 0.6, which the fingers reached
-      without touching): shaken at alpha 1 (the dominant base at full speed, 10 steps each way along and about
-      each axis), the block was lost on 2 of 3 seeds and now moves < 0.2 mm in the hand.
-    - the cup stands upright in the facilitating hand (0.5-0.6 deg after 60 steps, seeds 0-2; it was 18.6 deg:
-      ``common.CUP_UPRIGHT_START``).
-    - the tabletop pre-grasp of the block was searched anew for the 4 cm cube: the 5 cm one's closing passed it
-      without touching it (``python -m asymdex_ms.grasp.search --env-id BlockInCup-v1 --role dominant
-      --candidates 60``: 2/2 firm; the acquisition tests pass on seeds 0-3).
+    open the hand; ``python -m asymdex_ms.solve --env-id BlockInCup-v1 --episodes 20``; measured:
+    docs/results/solutions.md):
+    - the block is a 4 cm cube: a 5 cm cube wedges diagonally across the 8 cm mouth, 4.8-5.0 cm above the cup's
+      centre, and only drops within ~2 mm of the axis go in. 4 cm in 8 cm is the real-world task's ratio (a 5 cm
+      block, a 10 cm cup); even the cube's space diagonal (6.9 cm) fits the mouth. The cup is not wider: the
+      Shadow hand's palm-up grasp does not hold an 11 cm wide cup (it slides off the palm).
+    - the block grasp squeezes (the J1 targets 1.1 rad, past contact; at 0.6 the fingers do not touch it), so
+      that the block stays put when shaken at alpha 1 (the dominant base at full speed, 10 steps each way along
+      and about each axis).
+    - the cup stands upright in the facilitating hand (``common.CUP_UPRIGHT_START``).
+    - the tabletop pre-grasp of the block is searched for the 4 cm cube (``python -m asymdex_ms.grasp.search
+      --env-id BlockInCup-v1 --role dominant --candidates 60``).
 
     **Failure:** the block or the cup falls to the ground (episodes also end at the time limit:
     150 control steps = 2.5 s at 60 Hz, in the range Bi-DexHands uses for its Shadow tasks).

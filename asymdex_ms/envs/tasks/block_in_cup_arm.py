@@ -2,7 +2,7 @@ import sapien
 from mani_skill.utils.registration import register_env
 
 from asymdex_ms.envs.arm_bimanual import ArmBimanualEnv, standing_on_palm
-from asymdex_ms.envs.bimanual import ArmStart
+from asymdex_ms.envs.episode import ArmStart
 from asymdex_ms.envs.grasps import GraspSeed
 from asymdex_ms.envs.tasks.block_in_cup import BlockInCupEnv
 from asymdex_ms.envs.tasks.common import ARM_CUP, HALF_PI
@@ -31,12 +31,11 @@ class BlockInCupArmEnv(ArmBimanualEnv, BlockInCupEnv):
     - the block centre is within 0.035 m of the cup centre (only possible with the block inside).
 
     Why the arms face each other: standing side by side 0.3 m apart (the base's default, both facing +x), the
-    dominant arm's wrist (SphericalWrist2) ran into the facilitating arm's HalfArm2 link (104 N) as the hands met
-    between the arms at alpha 0.5, and both base targets were blocked: BlockInCup-v1's reference solution failed
-    10/10 there. Facing each other, the arms come from opposite sides, and the same solution
-    (``asymdex_ms/solutions/block_in_cup.py``) succeeds on 60/60 seeds (0-59), in 64 steps on average over seeds
-    0-19 (``python -m asymdex_ms.solve --env-id BlockInCupArm-v1 --episodes 20``; the same figures with the CPU
-    sim's arm IK on pinocchio).
+    dominant arm's wrist (SphericalWrist2) runs into the facilitating arm's HalfArm2 link (104 N) as the hands
+    meet between the arms at alpha 0.5, and both base targets are blocked. Facing each other, the arms come from
+    opposite sides, and BlockInCup-v1's reference solution (``asymdex_ms/solutions/block_in_cup.py``) solves it
+    (``python -m asymdex_ms.solve --env-id BlockInCupArm-v1 --episodes 20``; measured:
+    docs/results/solutions.md).
 
     **Failure:** the block or the cup falls to the ground (episodes also end at the time limit:
     150 control steps = 2.5 s at 60 Hz).

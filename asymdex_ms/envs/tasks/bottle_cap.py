@@ -2,10 +2,9 @@ import sapien
 import torch
 from mani_skill.utils.registration import register_env
 
-from asymdex_ms.envs import se3
-from asymdex_ms.envs.bimanual import BimanualEnv, HandStart, hand_orientation, world_point
+from asymdex_ms.envs.bimanual import BimanualEnv
 from asymdex_ms.envs.building import seat_with_detent
-from asymdex_ms.envs.poses import world_position
+from asymdex_ms.envs.episode import HandStart
 from asymdex_ms.envs.tasks.common import (
     ALONG_Z,
     BOTTLE_ACROSS_PALM,
@@ -13,6 +12,8 @@ from asymdex_ms.envs.tasks.common import (
     BOTTLE_RADIUS,
     FINGERS_MINUS_Y_PALM_UP,
 )
+from asymdex_ms.geometry import se3
+from asymdex_ms.geometry.poses import hand_orientation, world_point, world_position
 from asymdex_ms.grasp.acquisition import OnTable
 
 # Both forearms horizontal and pointing at each other along y, as the bases are 0.8 m apart in y.
@@ -43,13 +44,12 @@ class BottleCapEnv(BimanualEnv):
     - the cap is 0.05 m or more away from its seat on the bottle, and held: two or more of the dominant
       hand's fingers (the thumb counts as one) touch it, each with more than 0.1 N.
 
-    Why "held": with the distance alone, a swipe or flick counted. Scripted controllers took the cap off
-    with one fingertip dragging it along the axis in 10/10 episodes, once by an accidental flick at step 11,
-    and a palm-down hand rolling about its forearm flicked it off in 12 steps; none of these grips the cap.
-    The reference solution (``asymdex_ms/solutions/bottle_cap.py``: a scissor grip between the index and middle
-    fingers, then a pull) succeeds on 56 of 60 seeds (0-59) under this condition, in 83 steps on average over
-    seeds 0-19 (58 of 60 before the control path's closed forms; its alignment may take 70 steps)
-    (`python -m asymdex_ms.solve --env-id BottleCap-v1 --episodes 60`). "Held" reads PhysX's contacts of the
+    Why "held": with the distance alone, a swipe or flick counts. One fingertip dragging the cap along the
+    axis takes it off, as does an accidental flick, and a palm-down hand rolling about its forearm flicks it
+    off in 12 steps; none of these grips the cap. The reference solution (``asymdex_ms/solutions/bottle_cap.py``:
+    a scissor grip between the index and middle fingers, then a pull; its alignment may take 70 steps) meets
+    this condition (`python -m asymdex_ms.solve --env-id BottleCap-v1 --episodes 60`; measured:
+    docs/results/solutions.md). "Held" reads PhysX's contacts of the
     last physics step, which a saved state does not hold: right after ``set_state_dict``, before a step,
     ``evaluate`` reports a gripped cap as not held. ``info["cap_held"]`` is evaluated only once the cap is off
     its seat (False before).

@@ -4,8 +4,9 @@ things from here, never from another task file, so that editing one task cannot 
 import numpy as np
 import torch
 
-from asymdex_ms.envs.bimanual import HandStart, hand_orientation
+from asymdex_ms.envs.episode import HandStart
 from asymdex_ms.envs.grasps import POWER_GRASP, GraspSeed
+from asymdex_ms.geometry.poses import hand_orientation
 
 HALF_PI = np.pi / 2
 # Cylinders in SAPIEN run along x; this pose turns them along z.
@@ -23,7 +24,7 @@ CUP_ON_PALM = GraspSeed(
     close=dict(POWER_GRASP),
 )
 # Where the facilitating hand holds that cup upright. In the nominal pose (fingers -y, palm up, base at
-# [0.55, 0.6, 0.8]) the grasp held the cup 17.8-18.6 deg off vertical (its axis at [-0.10, 0.30, 0.95]), so the
+# [0.55, 0.6, 0.8]) the grasp holds the cup 17.8-18.6 deg off vertical (its axis at [-0.10, 0.30, 0.95]), so the
 # hand starts turned back by that tilt about the cup's centre; the cup grasps are made in this pose.
 CUP_UPRIGHT_Q = (-0.03606, -0.03606, 0.80649, -0.58905)
 CUP_UPRIGHT_P = (0.5479, 0.6065, 0.8937)

@@ -7,13 +7,13 @@ from mani_skill.utils.structs.actor import Actor
 from mani_skill.utils.structs.pose import Pose
 
 from asymdex_ms.assets import objects
-from asymdex_ms.envs import se3
 from asymdex_ms.envs.arm_bimanual import ArmBimanualEnv, standing_on_palm
-from asymdex_ms.envs.bimanual import ArmStart, world_point
 from asymdex_ms.envs.building import mesh_actor
+from asymdex_ms.envs.episode import ArmStart
 from asymdex_ms.envs.grasps import GraspSeed
-from asymdex_ms.envs.poses import world_pose, world_position
 from asymdex_ms.envs.tasks.common import ARM_CUP, HALF_PI
+from asymdex_ms.geometry import se3
+from asymdex_ms.geometry.poses import world_point, world_pose, world_position
 
 
 @register_env("Pour-v1", max_episode_steps=300)
@@ -38,29 +38,23 @@ class PourEnv(ArmBimanualEnv):
       of the vertical), as in the paper;
     - and at least half of the beans (14 of 27) are in the facilitating cup, out of the dominant one
       (``info["beans_transferred"]``). Without it, lowering the upright small cup (7 cm across) into the big one's
-      10 cm mouth (the reference solution without its tip) met the paper's test with no bean poured on 4 of
-      seeds 0-5, first at steps 106-143.
+      10 cm mouth (the reference solution without its tip) meets the paper's test on most seeds with no bean
+      poured.
 
     **Failure:** either cup falls to the ground (episodes also end at the time limit: 300 control steps).
 
     Calibrated with the reference solution (``asymdex_ms/solutions/pour.py``: carry the small cup upright above the
-    big one, tip it about the axis across its handle at 0.02 rad per step, lower it once poured), which succeeds
-    on 46 of seeds 0-59 in one run, 18 of seeds 0-19 in 250 steps on average (``python -m asymdex_ms.solve
-    --env-id Pour-v1 --episodes 60``), since the CPU sim's arm IK went to pinocchio (other arithmetic: the last
-    bits of every step changed). Before, 20 of seeds 0-19 in 252 steps and 25 of seeds 20-59 run on their own;
-    before the control path's closed forms, 19, 250 and 31:
+    big one, tip it about the axis across its handle at 0.02 rad per step, lower it once poured; ``python -m
+    asymdex_ms.solve --env-id Pour-v1 --episodes 60``; measured: docs/results/solutions.md):
     - ``default_alpha = 1``: the facilitating hand holds its cup still while the dominant hand pours (Eq. 1's
       alpha is the paper's free hyperparameter). The big cup stands on an open palm, held by contact alone, and
-      Eq. 1 turns it by (1 - alpha) of every relative tip, the other way, about the dominant base. The solution
-      on seeds 0-9: 0/10 at alpha 0.5, 3/10 at 0.85, 10/10 at 1. (An earlier form of it, without the swing
-      compensation, on seeds 0-3: at 0.5 the big cup tilted to 0.08-0.58 of upright, or over; at 0.85 the beans
-      were poured, 24-27, but the big cup tipped off its palm in 2 of 4.)
+      Eq. 1 turns it by (1 - alpha) of every relative tip, the other way, about the dominant base: the solution
+      fails at alpha 0.5 and mostly at 0.85, as the big cup tilts or tips off its palm.
     - 300 control steps (the paper gives none): the carry takes ~100 steps and the tip 110 (2.2 rad at 0.02 rad
       per step, the arm tasks' turn per unit action).
     - the arms face each other, 1.45 m apart (as in BlockInCupArm-v1): side by side, the dominant arm's wrist
-      jammed against the facilitating arm where the cups met. Closer, the arms and cups collide (an earlier form
-      of the solution succeeded on 5 of seeds 0-19 at 1.35 m, none at 1.25 m); farther, the small cup is out of
-      reach (6 of 20 at 1.52 m).
+      jams against the facilitating arm where the cups meet. Closer (1.35 m), the arms and cups collide; farther
+      (1.52 m), the small cup is out of reach.
 
     Objects: dominant cup outer diameter 0.07 m, inner 0.062 m, 0.08 m tall, with a 0.11 m handle
     (0.024 m wide, 0.02 m thick) flush with its rim; facilitating cup as in BlockInCupArm-v1 (inner diameter 0.10 m);

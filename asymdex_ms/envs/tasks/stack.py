@@ -3,11 +3,12 @@ import torch
 from mani_skill.utils.registration import register_env
 
 from asymdex_ms.assets import objects
-from asymdex_ms.envs.bimanual import BimanualEnv, HandStart, world_point
+from asymdex_ms.envs.bimanual import BimanualEnv
 from asymdex_ms.envs.building import mesh_actor
+from asymdex_ms.envs.episode import HandStart
 from asymdex_ms.envs.grasps import GraspSeed
-from asymdex_ms.envs.poses import world_position
 from asymdex_ms.envs.tasks.common import CUP_ON_PALM, CUP_UPRIGHT_START, FINGERS_X_PALM_DOWN, SHADOW_CUP
+from asymdex_ms.geometry.poses import world_point, world_position
 
 # Dominant (right) hand: forearm horizontal along +x, palm down, index side toward the other hand; it holds the
 # small cup by its handle in an overhand grip, the cup beside the index finger. Facilitating (left) hand:
@@ -25,20 +26,18 @@ class StackEnv(BimanualEnv):
     **Randomizations:**
     - dominant hand base position x ~ U(0.3, 0.7), y ~ U(-0.2, 0.0), z ~ U(0.7, 1.1)
     - dominant hand base rotated about its forearm axis by U(-1.57, 1.57) rad
-    - facilitating hand base fixed at [0.548, 0.607, 0.894], turned so that the cup stands upright in it (it
-      started at [0.55, 0.6, 0.8] in the nominal pose, where the grasp leaves the cup tilted 17.8 deg)
+    - facilitating hand base fixed at [0.548, 0.607, 0.894], turned so that the cup stands upright in it (in
+      the nominal pose, at [0.55, 0.6, 0.8], the grasp leaves the cup tilted 17.8 deg)
     - both cups start in their hands' grasps (held by contact and friction only)
 
     **Success Conditions:**
     - the cup centres are within 0.02 m (the small cup nested within 5 mm of the other's bottom).
 
     Calibrated with the reference solution (``asymdex_ms/solutions/stack.py``: turn the small cup upright, carry it over
-    the mouth, lower it in; 20/20 on seeds 0-19 in 78 steps on average, 58/60 on seeds 0-59 (19/20 and 57/60 before
-    the control path's closed forms: such bits move a rate by up to 6 seeds in 60); ``python -m asymdex_ms.solve
-    --env-id Stack-v1 --episodes 20``): the facilitating hand starts turned so that the cup stands upright (1.0-1.2
-    deg after 60 steps, seeds 0-2; it was 17.8 deg; the cup grasp is made in that pose). The facilitating grasp
-    keeps the cup while the small cup is pressed into it (aimed 1 cm below where it rests): the cup stays within 3.4
-    mm of where the grasp holds it (seeds 0-4).
+    the mouth, lower it in; ``python -m asymdex_ms.solve --env-id Stack-v1 --episodes 20``; measured:
+    docs/results/solutions.md): the facilitating hand starts turned so that the cup stands upright (the cup grasp
+    is made in that pose). The facilitating grasp keeps the cup while the small cup is pressed into it (aimed 1 cm
+    below where it rests): the cup stays within a few mm of where the grasp holds it.
 
     **Failure:** either cup falls to the ground (episodes also end at the time limit: 150 control
     steps = 2.5 s at 60 Hz).

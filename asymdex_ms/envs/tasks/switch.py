@@ -3,8 +3,9 @@ import math
 import sapien
 from mani_skill.utils.registration import register_env
 
-from asymdex_ms.envs.bimanual import BimanualEnv, HandStart, hand_orientation, world_point
+from asymdex_ms.envs.bimanual import BimanualEnv
 from asymdex_ms.envs.building import seat_with_detent
+from asymdex_ms.envs.episode import HandStart
 from asymdex_ms.envs.tasks.common import (
     ALONG_Z,
     BOTTLE_ACROSS_PALM,
@@ -12,6 +13,7 @@ from asymdex_ms.envs.tasks.common import (
     BOTTLE_RADIUS,
     FINGERS_X_PALM_DOWN,
 )
+from asymdex_ms.geometry.poses import hand_orientation, world_point
 
 # Both forearms horizontal along +x, side by side (the bases are 0.1-0.5 m apart in y). The dominant
 # (right) hand is palm down as in Stack-v1, its index side toward the other hand.
@@ -50,19 +52,17 @@ class SwitchEnv(BimanualEnv):
     The rocker is momentary: a detent (``building.seat_with_detent``) holds it at 0 up to
     ``button_hold_torque`` = 0.01 N m (a 0.55 N push at its end) and returns it when let go.
 
-    Why the switch must be held: with the button angle alone, the sym policies of the learning check (README) scored
-    by pressing the rocker of a switch their facilitating fingers had let go: at the button's turn their switch
-    was a median 3.7 and 4.1 cm out of its grasp place (seeds 1, 2; within 2 cm in 6 of 25 and 1 of 16
-    successes), asymdex's 0.7 and 1.5 cm (15 of 16 and 14 of 21). That is not the paper's task, a switch held by
-    one hand and pressed by the other.
+    Why the switch must be held: with the button angle alone, the sym policies of the learning check
+    (docs/results/learning.md) score by pressing the rocker of a switch their facilitating fingers have let go,
+    most of them with the switch more than 2 cm out of its grasp place at the button's turn. That is not the
+    paper's task, a switch held by one hand and pressed by the other.
 
     Solvable as it stands: the reference solution (``asymdex_ms/solutions/switch.py``: the palm turned to the end face,
-    the index bent, its fingertip pressing the rocker's raised end) succeeds on 58/60 seeds (0-59) and on 20/20 of
-    seeds 0-19 in 51.9 steps on average (as before the held condition), with only the index's distal phalanx on
-    the button and the switch within 8 mm of its grasp place. The start grasp holds a press on the rocker's end
-    far above the 0.55 N that turns it: held 1 s, 16 N moves the switch 0.4 cm in the hand and 32 N 0.8 cm
-    (seeds 0, 1). Learned policies that drop it push harder: in 9 drops of the seed-2 asymdex policy (README,
-    "Learning check, Switch-v1") the dominant hand pushed the switch with 32-137 N or struck the facilitating hand.
+    the index bent, its fingertip pressing the rocker's raised end) solves it with only the index's distal phalanx
+    on the button and the switch well within ``held_slip`` of its grasp place (measured: docs/results/solutions.md).
+    The start grasp holds a press on the rocker's end far above the 0.55 N that turns it (a 16 N press, 29x that,
+    held 1 s keeps the switch within 1 cm). Learned policies that drop it push harder or strike the facilitating
+    hand (docs/results/learning.md).
     """
 
     housing_radius, housing_half_length = BOTTLE_RADIUS, BOTTLE_HALF_LENGTH

@@ -3,12 +3,11 @@ import sapien
 import torch
 from mani_skill.utils.registration import register_env
 
-from asymdex_ms.envs import se3
 from asymdex_ms.envs.arm_bimanual import ArmBimanualEnv, standing_on_palm
-from asymdex_ms.envs.bimanual import ArmStart
-from asymdex_ms.envs.episode import Buffer
-from asymdex_ms.envs.poses import world_pose, world_position
+from asymdex_ms.envs.episode import ArmStart, Buffer
 from asymdex_ms.envs.tasks.common import ALONG_Z, HALF_PI
+from asymdex_ms.geometry import se3
+from asymdex_ms.geometry.poses import world_pose, world_position
 
 # Cylinders in SAPIEN run along x; this pose turns them along the jar's z axis.
 
@@ -41,12 +40,10 @@ class TwistLidEnv(ArmBimanualEnv):
     default angles then hold the open dominant hand about 0.1 m above the lid.
 
     Solvable as it stands, by finger gaiting: the wrist alone cannot do it (a relative turn is capped at 0.02 rad
-    per step, 6 rad in 300 steps; turning it gave 3.8-5.6 rad), but the reference solution
-    (``asymdex_ms/solutions/twist_lid.py``: palm down over the lid, the middle fingertip pressing the lid's top
-    and sweeping it round with its abduction joint, about 2 rad a stroke) turns it past 3 pi on 60/60 seeds
-    (0-59, action noise on), in 182 steps on average over seeds 0-19 (186 before the CPU sim's arm IK went to
-    pinocchio, 183 before the IK step kept its direction, 185 before the control path's closed forms), touching
-    the lid with that fingertip alone.
+    per step, 6 rad in 300 steps, short of 3 pi), but the reference solution (``asymdex_ms/solutions/twist_lid.py``:
+    palm down over the lid, the middle fingertip pressing the lid's top and sweeping it round with its abduction
+    joint, about 2 rad a stroke) turns it past 3 pi with action noise on, touching the lid with that fingertip
+    alone (measured: docs/results/solutions.md).
     """
 
     robot_poses = (sapien.Pose(p=[1.138, -0.18, 0.70], q=[0.0, 0.0, 0.0, 1.0]), sapien.Pose(p=[0.0, -0.15, 0.6]))
@@ -137,7 +134,7 @@ class TwistLidEnv(ArmBimanualEnv):
     def finger_reward(self) -> torch.Tensor:
         """The finger contact reward: mean over the dominant fingertips of exp(-d / 1 cm), d the distance of the
         tip link's origin to the lid (0 on or inside its cylinder). That origin sits ~1 cm inside the fingertip, so
-        one tip on the lid gives 0.074-0.080 (the reference solution's middle fingertip, seed 0), none near it ~0."""
+        one tip on the lid gives about 0.08, none near it ~0."""
         inv_p, inv_q = se3.pose_inv(*world_pose(self.lid))
         tips = torch.stack([world_position(tip) for tip in self.dominant.tip_links.values()], dim=1)  # (N, tips, 3)
         local = inv_p.unsqueeze(1) + (se3.quaternion_to_matrix(inv_q).unsqueeze(1) @ tips.unsqueeze(-1)).squeeze(-1)
