@@ -148,6 +148,16 @@ def main(args: Args) -> dict:
         if (run_dir / "data.pt").exists():
             raise cli.UserError(f"{run_dir} already holds a DAgger run: continue it with --resume {run_dir}")
         cli.check_can_make_dir(run_dir)
+    run_dir.mkdir(parents=True, exist_ok=True)
+    lock = rundir.RunLock(run_dir)  # a second DAgger (or PPO) writing this run dir is refused
+    try:
+        return _rounds(args, saved, run_dir)
+    finally:
+        lock.release()
+
+
+def _rounds(args: Args, saved: dict | None, run_dir: Path) -> dict:
+    """Round 0 (or the round after the saved one) to ``args.rounds``, each saved as it ends."""
     kwargs = ppo.make_env_kwargs(ppo.Args(env_id=args.env_id, space=args.space, env_kwargs=args.env_kwargs))
     env = gym.make(args.env_id, num_envs=1, sim_backend="cpu", render_backend="none", **kwargs)
     expert = imitation.Expert(env)

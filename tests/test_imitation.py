@@ -12,7 +12,7 @@ import pytest
 import torch
 from conftest import NO_RANDOMIZATION
 
-from asymdex_ms import bc, dagger, imitation, ppo, solve
+from asymdex_ms import bc, cli, dagger, imitation, ppo, rundir, solve
 from asymdex_ms.envs.convert import NotExpressible, convert
 from asymdex_ms.envs.spaces import ROLES, SPACES
 from asymdex_ms.solutions import SOLUTIONS
@@ -172,6 +172,18 @@ def test_a_dagger_round_then_a_resumed_one(tmp_path):
     assert state["kind"] == "policy" and state["imitation"]["round"] == 1
     round_0 = ["--evaluate", "--checkpoint", str(run / "checkpoints" / "round_0.pt"), "--num-eval-episodes", "1"]
     assert ppo.cli_main(round_0)["episodes"] == 1 and (run / "config.json").is_file()
+
+
+def test_a_second_dagger_on_a_run_dir_in_use_is_refused(tmp_path):
+    run = tmp_path / "Switch-v1__asymdex__dagger__1"
+    run.mkdir()
+    lock = rundir.RunLock(run)  # as a DAgger run in its round 0 holds it
+    try:
+        with pytest.raises(cli.UserError, match="is in use by another trainer"):
+            small = dict(rounds=0, episodes_per_round=1, eval_episodes=1, train_steps=1)  # short, were it let run
+            dagger.main(dagger.Args(env_id="Switch-v1", runs_dir=str(tmp_path), **small))
+    finally:
+        lock.release()
 
 
 def _one_line_error(capsys, main, argv) -> str:
