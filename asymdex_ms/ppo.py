@@ -389,8 +389,8 @@ def evaluate_during_training(args: Args, agent: Agent, run_dir: Path, update: in
 
 # ---------------------------------------------------------------------------------------- run dir
 def _saved_args(config: dict) -> dict:
-    """A config.json / checkpoint config back into Args fields (JSON turns tuples into lists). A run saved before
-    ``--bootstrap-success`` existed treated successes as dead ends, and continues so."""
+    """A config.json / checkpoint config back into Args fields (JSON turns tuples into lists). A config without
+    ``bootstrap_success`` resumes with it off: successes stay dead ends, as in the run that saved it."""
     return {
         "bootstrap_success": False,
         **config,
@@ -619,8 +619,8 @@ def update_policy(agent: Agent, optimizer, batch: dict, args: Args, lr: float, w
                 group["lr"] = lr
             kls.append(kl)
     # the normalizer takes in this batch only after the update, so that the update starts from the policy that
-    # acted (the probability ratio is 1 before the first gradient step); while the critic warms up, the started
-    # actor's inputs stay as it was fitted
+    # collected it (the probability ratio is 1 at the first gradient step); during the critic's warm-up the
+    # normalizer is frozen, so a started actor sees its inputs scaled as in its imitation fit
     if not warming_up:
         agent.obs_rms.update(batch["obs"])
     returns_var = batch["returns"].var().item()
