@@ -5,7 +5,9 @@ control steps/s, the share of step time spent inside PhysX (the scene's physics 
 env.step time; 1.0 is the physical limit, everything else is Python: controller,
 observations, reward, evaluation, ManiSkill's own step), and the share spent tracking the hand base
 targets (both hands' ``track_base``: the arms' IK, the Shadow hands' wrist solve), and the torch operators a step
-dispatches outside PhysX (views excluded): on the GPU sim each is a kernel launch. Steps after which
+dispatches outside PhysX (views excluded) plus the kernels its compiled calls run: on the GPU sim each is a kernel
+launch. ``--paths eager compiled`` times each space on both control paths (`asymdex_ms.kernels`), one after the
+other in this process. Steps after which
 an episode ended are followed by a reset, which is not timed. ``--busy N`` times each space again with N
 busy-loop processes running beside it, and reports that speed and its ratio to the idle one, and, as the
 machine's reference, the same ratio for a plain Python loop (what the scheduler leaves any process there).
@@ -22,7 +24,7 @@ import torch
 from torch.utils._python_dispatch import TorchDispatchMode
 
 import asymdex_ms  # noqa: F401  (registers the envs)
-from asymdex_ms import cli
+from asymdex_ms import cli, kernels
 from asymdex_ms.envs.spaces import SPACES
 
 
@@ -36,6 +38,8 @@ class Args:
     """timed control steps per space"""
     seed: int = 0
     """the episode and random-action seed"""
+    paths: list = field(default_factory=lambda: ["eager"])
+    """the control paths to time, of eager, compiled (the env's ``compiled`` kwarg), side by side per space"""
     busy: int = 0
     """also time each space with this many busy-loop processes beside it (as on a machine that trains)"""
     json_out: str | None = None
@@ -129,6 +133,7 @@ def ops_per_step(env, steps: int, generator: torch.Generator) -> float:
             return physics()
 
     u.scene.step = physics_uncounted
+    launched = kernels.launches
     try:
         for _ in range(steps):
             action = torch.rand(env.action_space.shape, generator=generator) * 2 - 1
@@ -138,11 +143,12 @@ def ops_per_step(env, steps: int, generator: torch.Generator) -> float:
                 env.reset()
     finally:
         u.scene.step = physics
-    return counter.count / steps
+    return (counter.count + kernels.launches - launched) / steps
 
 
-def bench_space(env_id: str, space: str, steps: int, seed: int, busy: int = 0) -> dict:
-    env = gym.make(env_id, num_envs=1, space=space, sim_backend="cpu", obs_mode="state")
+def bench_space(env_id: str, space: str, steps: int, seed: int, busy: int = 0, path: str = "eager") -> dict:
+    compiled = path == "compiled"
+    env = gym.make(env_id, num_envs=1, space=space, sim_backend="cpu", obs_mode="state", compiled=compiled)
     u = env.unwrapped
     timers = dict(physics=0.0, base_tracking=0.0)
     u.scene.step = timed(u.scene.step, timers, "physics")
@@ -155,6 +161,7 @@ def bench_space(env_id: str, space: str, steps: int, seed: int, busy: int = 0) -
     row = dict(
         env_id=env_id,
         space=space,
+        path=path,
         steps_per_s=steps_per_s,
         physx_share=shares["physics"],
         base_tracking_share=shares["base_tracking"],
@@ -178,15 +185,18 @@ def main(args: Args) -> list:
         cli.check_writable(args.json_out)
     if args.busy < 0:
         raise cli.UserError(f"--busy must be 0 or more, got {args.busy}")
-    rows = [bench_space(args.env_id, s, args.steps, args.seed, args.busy) for s in args.spaces]
+    if not args.paths or set(args.paths) - {"eager", "compiled"}:
+        raise cli.UserError(f"--paths must be some of eager, compiled; got {args.paths}")
+    rows = [bench_space(args.env_id, s, args.steps, args.seed, args.busy, p) for s in args.spaces for p in args.paths]
     if args.busy:
         reference = loop_ratio(args.busy)
         for row in rows:
             row["busy_loop_ratio"] = reference
     busy = f" {'busy steps/s':>13} {'ratio':>6}" if args.busy else ""
-    print(f"{'space':<9} {'steps/s':>8} {'PhysX share':>12} {'base tracking':>14} {'torch ops':>10}" + busy)
+    print(f"{'space':<9} {'path':<9} {'steps/s':>8} {'PhysX share':>12} {'base tracking':>14} {'torch ops':>10}" + busy)
     for r in rows:
-        line = f"{r['space']:<9} {r['steps_per_s']:>8.1f} {r['physx_share']:>12.2f} {r['base_tracking_share']:>14.2f}"
+        line = f"{r['space']:<9} {r['path']:<9} {r['steps_per_s']:>8.1f} {r['physx_share']:>12.2f}"
+        line += f" {r['base_tracking_share']:>14.2f}"
         line += f" {r['torch_ops_per_step']:>10.0f}"
         print(line + (f" {r['busy_steps_per_s']:>13.1f} {r['busy_ratio']:>6.2f}" if args.busy else ""))
     if args.busy:

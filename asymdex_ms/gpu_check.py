@@ -54,7 +54,7 @@ import gymnasium as gym
 import torch
 
 import asymdex_ms  # noqa: F401  (registers the envs)
-from asymdex_ms import cli
+from asymdex_ms import cli, kernels
 from asymdex_ms.envs.registry import asymdex_env_ids
 
 PPO_TASK = "BlockInCup-v1"
@@ -338,11 +338,13 @@ def drift(env_id: str, sizes: Sizes, seed: int = 0) -> dict:
     return dict(envs=sizes.drift_envs, steps=sizes.drift_steps, max_obs_difference_per_step=errors)
 
 
-def speed_at(env_id: str, num_envs: int, sizes: Sizes) -> dict:
-    """Env steps/s and the PhysX share in an env of its own."""
-    env = _make(env_id, num_envs, sizes.backend)
+def speed_at(env_id: str, num_envs: int, sizes: Sizes, compiled: bool = False) -> dict:
+    """Env steps/s and the PhysX share in an env of its own, on the eager or the compiled control path (with the
+    kernels that could not be built and ran eagerly)."""
+    env = _make(env_id, num_envs, sizes.backend, compiled=compiled)
     try:
-        return speed(env, sizes, nan_check_cost=False)
+        out = speed(env, sizes, nan_check_cost=False)
+        return dict(out, kernels_on_eager=sorted(kernels.fell_back)) if compiled else out
     finally:
         _close(env)
 
@@ -538,6 +540,9 @@ def check_speed_sizes(report: Report, env_id: str, sizes: Sizes, ppo: bool):
         extra.append(sizes.ppo_envs)  # for ppo_to_env_ratio
     for n in extra:
         report.run(row, env_id, f"speed_{n}", lambda n=n: speed_at(env_id, n, sizes), _speed_line)
+    if env_id == PPO_TASK:  # the compiled control path at the first size (its first run builds the kernels)
+        compiled = lambda: speed_at(env_id, sizes.envs, sizes, compiled=True)  # noqa: E731
+        report.run(row, env_id, "speed_compiled", compiled, _speed_line)
 
 
 def _env_only_speed(result: dict, num_envs: int) -> float | None:

@@ -1,14 +1,15 @@
 """Where a CPU control step's time goes, and the highest PhysX share ManiSkill's own step leaves room for.
 
     python baselines/step_breakdown.py --env-ids Switch-v1 TwistLid-v1 --json-out docs/results/speed/step_breakdown.json
+    python baselines/step_breakdown.py --env-ids Switch-v1 --compiled     # on the compiled control path
 
 One env, one space (asymdex by default), uniform random actions, as ``python -m asymdex_ms.bench`` steps it. Each
 task is stepped twice from the same seed, each time in a fresh env (PhysX keeps contact caches across resets):
 
 - **full**: the env as it is, the step's time split into PhysX (the scene's physics steps), ManiSkill's controllers
   (``agent.set_action``, with our agents' drive-target writes), the base tracking (both hands' ``track_base``),
-  Eq. 1 (``split_relative_command``), the task (evaluation, observation extras and reward) and the rest (ManiSkill's
-  step around them, and our action handling).
+  Eq. 1 (``relative_displacements``: its pose reads and ``split_relative_command``), the task (evaluation,
+  observation extras and reward) and the rest (ManiSkill's step around them, and our action handling).
 - **ManiSkill alone**: the same motion with our per-step work made free. Every step hands ManiSkill's
   ``_step_action`` the joint targets the full run gave it at that step, and the evaluation, observation extras and
   reward return cached values (made after the warm-up step). What is left is ManiSkill's step for these robots,
@@ -35,7 +36,6 @@ from mani_skill.utils import common
 import asymdex_ms  # noqa: F401  (registers the envs)
 from asymdex_ms import cli
 from asymdex_ms.bench import timed
-from asymdex_ms.envs import bimanual
 from asymdex_ms.envs.registry import asymdex_env_ids
 from asymdex_ms.envs.spaces import SPACES
 
@@ -52,6 +52,8 @@ class Args:
     """timed control steps per run"""
     seed: int = 0
     """the episode and random-action seed"""
+    compiled: bool = False
+    """step on the compiled control path (the env's ``compiled`` kwarg)"""
     json_out: str | None = None
     """also write the rows as JSON to this file"""
 
@@ -114,11 +116,12 @@ def _maniskill_alone(env) -> dict:
     )
 
 
-def _timed_env(env_id: str, space: str, seed: int, timers: dict):
+def _timed_env(env_id: str, space: str, seed: int, timers: dict, compiled: bool):
     """A fresh env with ``timers`` on its parts, reset and stepped once (a warm-up). Each run gets its own: PhysX
     keeps contact caches across resets, so two runs in one env would start from different histories."""
-    env = gym.make(env_id, num_envs=1, space=space, sim_backend="cpu", obs_mode="state")
+    env = gym.make(env_id, num_envs=1, space=space, sim_backend="cpu", obs_mode="state", compiled=compiled)
     u = env.unwrapped
+    u.relative_displacements = timed(u.relative_displacements, timers, "eq1")
     u.scene.step = timed(u.scene.step, timers, "physics")
     u.agent.set_action = timed(u.agent.set_action, timers, "controllers")
     for agent in (u.dominant, u.facilitating):
@@ -130,18 +133,13 @@ def _timed_env(env_id: str, space: str, seed: int, timers: dict):
     return env
 
 
-def breakdown(env_id: str, space: str, steps: int, seed: int) -> dict:
+def breakdown(env_id: str, space: str, steps: int, seed: int, compiled: bool = False) -> dict:
     timers = dict.fromkeys(PARTS, 0.0)
-    split = bimanual.split_relative_command
-    bimanual.split_relative_command = timed(split, timers, "eq1")
-    try:
-        env = _timed_env(env_id, space, seed, timers)
-        full = _run(env, steps, seed, timers)
-    finally:
-        bimanual.split_relative_command = split
+    env = _timed_env(env_id, space, seed, timers, compiled)
+    full = _run(env, steps, seed, timers)
     env.close()
     full_ms = {name: spent / steps * 1e3 for name, spent in timers.items()}
-    env = _timed_env(env_id, space, seed, timers)
+    env = _timed_env(env_id, space, seed, timers, compiled)
     vars(env.unwrapped).update(_maniskill_alone(env))
     alone = _run(env, steps, seed, timers, replay=full)
     env.close()
@@ -150,6 +148,7 @@ def breakdown(env_id: str, space: str, steps: int, seed: int) -> dict:
     return dict(
         env_id=env_id,
         space=space,
+        compiled=compiled,
         step_ms=step_ms,
         **{f"{name}_ms": ms for name, ms in full_ms.items()},
         rest_ms=step_ms - sum(full_ms.values()),
@@ -181,7 +180,7 @@ def main(args: Args) -> list:
         f" {'MS own':>7} {'share':>6} {'ceiling':>8} {'for 0.5':>8} same  (ms per step)"
     )
     for env_id in args.env_ids:
-        r = breakdown(env_id, args.space, args.steps, args.seed)
+        r = breakdown(env_id, args.space, args.steps, args.seed, args.compiled)
         rows.append(r)
         print(
             f"{env_id:<17} {r['step_ms']:>6.2f} {r['physics_ms']:>6.2f} {r['controllers_ms']:>5.2f}"

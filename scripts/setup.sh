@@ -104,11 +104,23 @@ if ! "$PY" asymdex_ms/vulkan_check.py; then
     "$PY" asymdex_ms/vulkan_check.py || die "still no usable Vulkan device after installing Mesa (see above). Install Mesa >= 24.3 lavapipe or a GPU Vulkan driver."
 fi
 
-# --- 5. assets -------------------------------------------------------------------------
+# --- 5. a C++ compiler, for the compiled control path (ASYMDEX_COMPILE=1) ---------------
+if ! command -v g++ >/dev/null && ! command -v c++ >/dev/null; then
+    [ -r /etc/os-release ] && . /etc/os-release
+    if [ "$(id -u)" = 0 ] && [ "${ID:-}" = debian ]; then
+        say "installing g++ for the compiled control path (apt-get)"
+        DEBIAN_FRONTEND=noninteractive apt-get update -qq
+        DEBIAN_FRONTEND=noninteractive apt-get install -y -qq g++ >/dev/null
+    else
+        say "no C++ compiler: the compiled control path (ASYMDEX_COMPILE=1) would run eagerly; install g++ for it"
+    fi
+fi
+
+# --- 6. assets -------------------------------------------------------------------------
 say "building assets (python -m asymdex_ms.assets)"
 "$PY" -m asymdex_ms.assets
 
-# --- 6. tests ------------------------------------------------------------------------
+# --- 7. tests ------------------------------------------------------------------------
 if [ "$RUN_TESTS" = 1 ]; then
     # most tests keep one core busy: one pytest worker per core, at most 4 (each holds its own envs and Ray)
     workers=$(nproc); [ "$workers" -gt 4 ] && workers=4
@@ -121,7 +133,7 @@ if [ "$RUN_TESTS" = 1 ]; then
         *) die "tests failed (pytest exit code $rc)" ;;
     esac
 fi
-# --- 7. the main job, small default ----------------------------------------------------
+# --- 8. the main job, small default ----------------------------------------------------
 if [ "$RUN_DEMO" = 1 ]; then
     say "rendering BlockInCup-v1 off-screen (python -m asymdex_ms.render)"
     "$PY" -m asymdex_ms.render --env-id BlockInCup-v1 --out videos/BlockInCup-v1.mp4

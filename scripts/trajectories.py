@@ -4,8 +4,9 @@
     python scripts/trajectories.py --compare /tmp/before.json   # after it: exit 1 and name what differs
 
 Each AsymDex env, in every space, is reset with seeds 0 and 1 and stepped with seeded uniform random actions
-(one CPU env). Tasks with a tabletop start are also run from the table: in the grasp phase (``phase="grasp"``),
-handed over to the interaction phase after 20 steps, and in the interaction phase from the start. Per step, the
+(one CPU env, on the eager control path: the compiled one agrees with it to float32 rounding, not to the bit).
+Tasks with a tabletop start are also run from the table: in the grasp phase (``phase="grasp"``), handed over to
+the interaction phase after 20 steps, and in the interaction phase from the start. Per step, the
 observation, reward, success and failure are recorded; the file holds a SHA-256 of each trajectory's values and
 the machine it was recorded on, and the comparison asks for equality to the last bit (CPU PhysX in one process is
 deterministic; another CPU, or other versions of torch, SAPIEN or ManiSkill, can round differently).
@@ -50,7 +51,7 @@ def record(steps: int = 30, seeds=(0, 1)) -> dict:
             runs_of["table grasp"] = dict(start="table", phase="grasp")
             runs_of["table interact"] = dict(start="table")
         for name, kwargs in runs_of.items():
-            env = gym.make(env_id, num_envs=1, sim_backend="cpu", **kwargs)
+            env = gym.make(env_id, num_envs=1, sim_backend="cpu", compiled=False, **kwargs)
             hand_over_at = 20 if kwargs.get("phase") == "grasp" else None
             for seed in seeds:
                 runs[f"{env_id} {name} seed {seed}"] = rollout(env, seed, steps, hand_over_at)

@@ -28,7 +28,7 @@ def test_the_dry_run_runs_every_stage_on_one_task_and_a_ppo_run(tmp_path):
     result = json.loads((tmp_path / "gpu_check_dry.json").read_text())
     assert result["problems"] == [] and result["physx_overflow_lines"] == []
     task = result["tasks"]["BlockInCup-v1"]
-    assert set(task["stage_seconds"]) == {"stress", "speed", "friction", "drift", "speed_1"}
+    assert set(task["stage_seconds"]) == {"stress", "speed", "friction", "drift", "speed_1", "speed_compiled"}
     stress = task["stress"]
     assert stress["nonfinite"] == 0 and stress["fell_after_reset"] == 0 and len(stress["resets"]) == 3
     assert stress["state_round_trip_max_obs_error"] < 1e-5 and stress["partial_state_round_trip_max_obs_error"] < 1e-5
@@ -37,6 +37,8 @@ def test_the_dry_run_runs_every_stage_on_one_task_and_a_ppo_run(tmp_path):
     assert speed["env_steps_per_s"] > 0 and speed["env_steps_per_s_without_nan_check"] > 0
     assert -1 < speed["nan_check_cost_share"] < 1 and 0 < speed["physx_share"] < 1
     assert task["speed_1"]["envs"] == 1 and task["speed_1"]["env_steps_per_s"] > 0
+    compiled = task["speed_compiled"]
+    assert compiled["env_steps_per_s"] > 0 and compiled["kernels_on_eager"] == []
     low, high = task["friction"]["groups"]["low"], task["friction"]["groups"]["high"]
     assert task["friction"]["friction_takes_effect"] and (low["friction"], high["friction"]) == (0.05, 2.0)
     assert low["median_object_move_m"] > 10 * high["median_object_move_m"]
@@ -46,7 +48,7 @@ def test_the_dry_run_runs_every_stage_on_one_task_and_a_ppo_run(tmp_path):
     assert ppo["env_only_steps_per_s"] == speed["env_steps_per_s"] and ppo["ppo_to_env_ratio"] > 0
     assert "[ppo] BlockInCup-v1" in (tmp_path / "gpu_check_ppo.log").read_text()
     log = (tmp_path / "gpu_check_dry.log").read_text()
-    for stage in ("stress", "speed", "friction", "drift", "speed_1", "ppo"):
+    for stage in ("stress", "speed", "friction", "drift", "speed_1", "speed_compiled", "ppo"):
         assert f"[gpu_check] BlockInCup-v1 {stage}: " in log
 
 
@@ -93,10 +95,10 @@ def test_stages_past_the_budget_are_skipped_and_reported(tmp_path):
     saved = json.loads(out.read_text())
     assert saved["tasks"] == result["tasks"] and saved["problems"] == result["problems"]
     task = result["tasks"]["BlockInCup-v1"]
-    for stage in ("stress", "drift", "speed_1"):
+    for stage in ("stress", "drift", "speed_1", "speed_compiled"):
         assert task[stage]["skipped"].startswith("time budget")
     assert "speed" not in task and "friction" not in task  # no env was made for them
-    assert result["ppo"]["skipped"].startswith("time budget") and len(result["problems"]) == 4
+    assert result["ppo"]["skipped"].startswith("time budget") and len(result["problems"]) == 5
 
 
 def test_friction_that_does_not_reach_the_sim_fails_the_friction_stage():

@@ -13,6 +13,7 @@ dozen small tensor ops), since they run every control step.
 import torch
 
 from asymdex_ms.geometry import se3
+from asymdex_ms.kernels import Kernel
 
 _EYE3 = torch.eye(3)
 
@@ -54,7 +55,7 @@ def _solve3(A: torch.Tensor, e: torch.Tensor) -> torch.Tensor:
     r0 x r1] / det A."""
     r0, r1, r2 = A.unbind(1)
     adjugate = torch.stack([torch.linalg.cross(r1, r2), torch.linalg.cross(r2, r0), torch.linalg.cross(r0, r1)], -1)
-    return (adjugate @ e.unsqueeze(-1)).squeeze(-1) / _dot(r0, adjugate[:, :, 0]).unsqueeze(-1)
+    return se3.matmul(adjugate, e.unsqueeze(-1)).squeeze(-1) / _dot(r0, adjugate[:, :, 0]).unsqueeze(-1)
 
 
 def solve_wrist(q_rot, target_q, iters: int = 1, damping: float = 0.05, gain: float = 0.3, max_null_step: float = 0.05):
@@ -71,8 +72,9 @@ def solve_wrist(q_rot, target_q, iters: int = 1, damping: float = 0.05, gain: fl
     q = q_rot
     for _ in range(iters):
         R, J = wrist_frames(q)
-        err = se3.rotation_vector(target_R @ R.transpose(1, 2))
-        dq = (J.transpose(1, 2) @ _solve3(J @ J.transpose(1, 2) + damped, err).unsqueeze(-1)).squeeze(-1)
+        err = se3.rotation_vector(se3.matmul(target_R, R.transpose(1, 2)))
+        JJT = se3.matmul(J, J.transpose(1, 2))
+        dq = se3.matmul(J.transpose(1, 2), _solve3(JJT + damped, err).unsqueeze(-1)).squeeze(-1)
         # Null space of J (one direction: the cofactors), stepped up the manipulability gradient.
         cofactors = _cofactors(J)
         m = (cofactors**2).sum(-1)
@@ -92,3 +94,11 @@ def initial_wrist(target_q: torch.Tensor) -> torch.Tensor:
 def base_joint_targets(q_root: torch.Tensor, target_p: torch.Tensor, target_q: torch.Tensor):
     """Targets (N, 7) for the 3 prismatic + 4 revolute base joints to reach a world pose."""
     return torch.cat([target_p, solve_wrist(q_root[:, 3:], target_q)], dim=-1)
+
+
+def _base_joint_targets_rows(q_root, target_p, target_q):
+    return (base_joint_targets(q_root, target_p, target_q),)
+
+
+compiled_base_joint_targets = Kernel(_base_joint_targets_rows, "base_joint_targets")
+"""`base_joint_targets` compiled: a tuple of its one output."""

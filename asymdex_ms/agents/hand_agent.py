@@ -85,6 +85,8 @@ class HandAgent(BaseAgent):
     contact_link_names: list = []
     """links whose collision shapes get the high-friction finger material"""
     finger_material = dict(static_friction=2.0, dynamic_friction=1.5, restitution=0.0)
+    compiled = False
+    """whether ``track_base`` runs its compiled kernel (`asymdex_ms.kernels`); the env sets it from its kwarg"""
 
     @property
     def _controlling(self) -> list:

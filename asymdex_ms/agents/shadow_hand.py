@@ -113,7 +113,10 @@ class ShadowHand(HandAgent):
     def track_base(self, root_target, base_p, base_q):
         """Every pose is reachable: the base joint targets are solved from the previous ones (not from the
         measured joints), so the redundant wrist joints stay anchored and move smoothly."""
-        root = floating_base.base_joint_targets(root_target, base_p, base_q)
+        if self.compiled:
+            (root,) = floating_base.compiled_base_joint_targets(root_target, base_p, base_q)
+        else:
+            root = floating_base.base_joint_targets(root_target, base_p, base_q)
         return root, base_p, base_q, torch.zeros(len(base_p), dtype=torch.bool, device=base_p.device)
 
 

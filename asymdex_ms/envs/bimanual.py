@@ -28,6 +28,8 @@ reward. Everything else lives here once:
   ``self.acquisition``): ``start="table"`` puts the objects on a table and the hands at their pre-grasp poses;
   ``phase="grasp"`` makes the env the grasp task of Appendix B; ``hand_over`` switches to the interaction phase
   mid-episode (the two-stage runner).
+- the ``compiled`` kwarg (default: ``$ASYMDEX_COMPILE``, off) runs Eq. 1, the base lead bound, the Shadow wrist
+  solve and the relative poses the observation reads from kernels compiled ahead of time (``asymdex_ms.kernels``).
 - per-episode tensors are declared once (``episode_buffers``: name -> ``episode.Buffer``): allocated, zeroed at
   reset and saved with the state by the base.
 """
@@ -47,6 +49,7 @@ from mani_skill.utils.structs.link import Link
 from mani_skill.utils.structs.pose import Pose
 from mani_skill.utils.structs.types import GPUMemoryConfig, SimConfig
 
+from asymdex_ms import kernels
 from asymdex_ms.envs import spaces
 from asymdex_ms.envs.building import place_at_rest
 from asymdex_ms.envs.episode import InHandStart, InteractionPhase, allocate_buffers, zero_buffers
@@ -57,7 +60,12 @@ from asymdex_ms.envs.randomization import (
     add_observation_noise,
     draw_observation_noise,
 )
-from asymdex_ms.envs.relative_control import relative_pose, split_relative_command
+from asymdex_ms.envs.relative_control import (
+    compiled_relative_pose,
+    compiled_split_relative_command,
+    relative_pose,
+    split_relative_command,
+)
 from asymdex_ms.envs.spaces import POSE, ROLES, Component
 from asymdex_ms.geometry import se3
 from asymdex_ms.geometry.poses import world_pose, world_position
@@ -130,6 +138,7 @@ class BimanualEnv(BaseEnv):
         grasp_roles=None,
         robot_uids=None,
         base_targets: str = "target",
+        compiled: bool = None,
         **kwargs,
     ):
         _check_kwargs(type(self), kwargs)
@@ -165,6 +174,7 @@ class BimanualEnv(BaseEnv):
         if base_targets not in BASE_TARGETS:
             raise ValueError(f"base_targets {base_targets!r} is not known; valid: {list(BASE_TARGETS)}")
         self.base_targets = base_targets
+        self.compiled = kernels.wanted(compiled)
         super().__init__(*args, robot_uids=robot_uids or self.SUPPORTED_ROBOTS[0], **kwargs)
         self.single_action_space = gym.spaces.Box(-1.0, 1.0, (sum(self._action_sizes.values()),), np.float32)
         self._orig_single_action_space = self.agent.single_action_space
@@ -234,6 +244,7 @@ class BimanualEnv(BaseEnv):
         super()._load_agent(options, list(self.build_poses or self.robot_poses))
         for agent, pose in zip(self.agent.agents, self.robot_poses, strict=True):
             agent.robot.initial_pose = Pose.create(pose)  # where ManiSkill puts them once the sim is set up
+            agent.compiled = self.compiled
         self._configure_phase()
 
     def _configure_phase(self):
@@ -410,13 +421,13 @@ class BimanualEnv(BaseEnv):
     def relative_displacements(self, rel: torch.Tensor) -> tuple:
         """Eq. 1 for a relative base action (N, 6) from the current state: each hand base's world displacement
         (W_d, W_f), as (p, q); a base target T moves to W T."""
-        return split_relative_command(
-            self._P_f(),
-            self.base_pose("dominant"),
-            self.base_position_scale * rel[:, :3],
-            self.base_rotation_scale * rel[:, 3:],
-            self.alpha,
-        )
+        P_f, xi_d = self._P_f(), self.base_pose("dominant")
+        delta_p, delta_rot = self.base_position_scale * rel[:, :3], self.base_rotation_scale * rel[:, 3:]
+        if self.compiled:
+            alpha = torch.full((len(rel), 1), self.alpha, device=rel.device)
+            W_d_p, W_d_q, W_f_p, W_f_q = compiled_split_relative_command(*P_f, *xi_d, delta_p, delta_rot, alpha)
+            return (W_d_p, W_d_q), (W_f_p, W_f_q)
+        return split_relative_command(P_f, xi_d, delta_p, delta_rot, self.alpha)
 
     def _track_base_targets(self):
         """Set each hand's base target, pulled back to within ``max_base_lead`` of its base, the root joint targets
@@ -427,7 +438,11 @@ class BimanualEnv(BaseEnv):
         rows = (slice(0, n), slice(n, 2 * n))  # the roles' rows, dominant first
         target_p, target_q = (torch.cat(t) for t in zip(*(self._base_target[role] for role in ROLES), strict=True))
         base_p, base_q = (torch.cat(t) for t in zip(*(self.base_pose(role) for role in ROLES), strict=True))
-        (p, q), blocked = bounded_lead(target_p, target_q, base_p, base_q, *self.max_base_lead)
+        if self.compiled:
+            bound = se3.constant(self.max_base_lead, base_p).expand(len(base_p), 2)  # made on the device once
+            p, q, blocked = compiled_bounded_lead(target_p, target_q, base_p, base_q, bound[:, :1], bound[:, 1:])
+        else:
+            (p, q), blocked = bounded_lead(target_p, target_q, base_p, base_q, *self.max_base_lead)
         if agents[0].tracks_like(agents[1]):
             tracked = agents[0].track_base(torch.cat([self._base_joint_target[role] for role in ROLES]), p, q)
             per_role = [[t[r] for t in tracked] for r in rows]
@@ -530,7 +545,11 @@ class BimanualEnv(BaseEnv):
 
     def object_in_hand(self, role: str) -> torch.Tensor:
         """(N, 7) pose of a role's object in its hand base frame."""
-        return torch.cat(relative_pose(*self.base_pose(role), *world_pose(self.held_object(role))), dim=-1)
+        return torch.cat(self.relative_pose(*self.base_pose(role), *world_pose(self.held_object(role))), dim=-1)
+
+    def relative_pose(self, frame_p, frame_q, p, q) -> tuple:
+        """`relative_control.relative_pose` on this env's control path (compiled or eager)."""
+        return (compiled_relative_pose if self.compiled else relative_pose)(frame_p, frame_q, p, q)
 
     def _P_f(self):
         return world_pose(self.facilitating_object)
@@ -559,10 +578,10 @@ class BimanualEnv(BaseEnv):
             out[f"{role}_object"] = Component(held(role), POSE, "object_pose")
         d_obj = self.dominant_object
         out["dominant_base_in_P_f"] = Component(
-            lambda: pose(*relative_pose(*self._P_f(), *self.base_pose("dominant"))), POSE, "hand_pose"
+            lambda: pose(*self.relative_pose(*self._P_f(), *self.base_pose("dominant"))), POSE, "hand_pose"
         )
         out["dominant_object_in_P_f"] = Component(
-            lambda: pose(*relative_pose(*self._P_f(), *world_pose(d_obj))), POSE, "object_pose"
+            lambda: pose(*self.relative_pose(*self._P_f(), *world_pose(d_obj))), POSE, "object_pose"
         )
         out["facilitating_object_in_facilitating_base"] = Component(
             lambda: self.object_in_hand("facilitating"), POSE, "object_pose"
@@ -830,6 +849,15 @@ def bounded_lead(p, q, base_p, base_q, max_p: float, max_r: float):
     p = torch.where(distance > max_p, base_p + lead * (max_p / distance.clamp_min(max_p)), p)
     bounded_q = se3.quaternion_multiply(se3.axis_angle_to_quaternion(turn * (max_r / angle.clamp_min(max_r))), base_q)
     return (p, torch.where(angle > max_r, bounded_q, q)), blocked
+
+
+def _bounded_lead_rows(p, q, base_p, base_q, max_p, max_r):
+    (p, q), blocked = bounded_lead(p, q, base_p, base_q, max_p, max_r)
+    return p, q, blocked
+
+
+compiled_bounded_lead = kernels.Kernel(_bounded_lead_rows, "bounded_lead")
+"""`bounded_lead` compiled, with the bounds as (N, 1) columns: (p, q, blocked)."""
 
 
 def _rows(x: torch.Tensor) -> torch.Tensor:

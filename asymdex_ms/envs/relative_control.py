@@ -18,6 +18,7 @@ facilitating hand).
 import torch
 
 from asymdex_ms.geometry import se3
+from asymdex_ms.kernels import Kernel
 
 
 def relative_pose(frame_p, frame_q, p, q):
@@ -33,7 +34,7 @@ def split_relative_command(P_f: tuple, xi_d: tuple, delta_p: torch.Tensor, delta
         xi_d: (p, q) world pose of the dominant hand base now.
         delta_p, delta_rot: (N, 3) commanded change of the dominant base's relative pose, both in
             P_f coordinates: position offset and rotation vector (applied about the base origin).
-        alpha: share of the motion done by the dominant hand, in [0, 1].
+        alpha: share of the motion done by the dominant hand, in [0, 1] (or an (N, 1) column of it).
     Returns:
         Two world-frame displacements (p, q); a hand base pose T moves to W * T.
     """
@@ -44,5 +45,21 @@ def split_relative_command(P_f: tuple, xi_d: tuple, delta_p: torch.Tensor, delta
     W = se3.pose_mul(*se3.pose_mul(*P_f, *D), *se3.pose_inv(*P_f))
     twist = se3.log(*W)
     p, q = se3.exp(torch.cat([alpha * twist, (alpha - 1.0) * twist]))  # both powers in one batch of small ops
-    n = len(twist)
+    n = twist.shape[0]
     return (p[:n], q[:n]), (p[n:], q[n:])
+
+
+def _split_relative_command_rows(P_f_p, P_f_q, xi_d_p, xi_d_q, delta_p, delta_rot, alpha):
+    (W_d_p, W_d_q), (W_f_p, W_f_q) = split_relative_command((P_f_p, P_f_q), (xi_d_p, xi_d_q), delta_p, delta_rot, alpha)
+    return W_d_p, W_d_q, W_f_p, W_f_q
+
+
+def _relative_pose_rows(frame_p, frame_q, p, q):
+    return relative_pose(frame_p, frame_q, p, q)
+
+
+compiled_relative_pose = Kernel(_relative_pose_rows, "relative_pose")
+"""`relative_pose` compiled."""
+
+compiled_split_relative_command = Kernel(_split_relative_command_rows, "split_relative_command")
+"""`split_relative_command` compiled, on flat (N, k) inputs with alpha as an (N, 1) column: (W_d, W_f) flat."""

@@ -77,12 +77,23 @@ def _frozen(values):
 
 def maybe_any(mask: torch.Tensor) -> bool:
     """``mask.any()`` on the CPU, where asking is free; True on the GPU without asking, which would make the host
-    wait for the GPU. A branch it guards skips work on the CPU sim and always runs, as a ``torch.where``, on the
-    GPU sim."""
-    return mask.is_cuda or bool(mask.any())
+    wait for the GPU, and in a compiled kernel (`asymdex_ms.kernels`), whose graph cannot depend on values. A branch
+    it guards skips work on the CPU sim and always runs, as a ``torch.where``, on the GPU sim and when compiled."""
+    return mask.is_cuda or torch.compiler.is_compiling() or bool(mask.any())
 
 
 def quaternion_multiply(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
+    if torch.compiler.is_compiling():  # a compiler fuses products of elements, not a matrix product
+        (aw, ax, ay, az), (bw, bx, by, bz) = a.unbind(-1), b.unbind(-1)
+        return torch.stack(
+            [
+                aw * bw - ax * bx - ay * by - az * bz,
+                aw * bx + ax * bw + ay * bz - az * by,
+                aw * by - ax * bz + ay * bw + az * bx,
+                aw * bz + ax * by - ay * bx + az * bw,
+            ],
+            -1,
+        )
     left = (a @ on(_H, a).view(4, 16)).view(-1, 4, 4)  # sum_i a_i H[i]
     return (b.unsqueeze(1) @ left).squeeze(1)
 
@@ -92,11 +103,25 @@ def quaternion_invert(q: torch.Tensor) -> torch.Tensor:
 
 
 def quaternion_to_matrix(q: torch.Tensor) -> torch.Tensor:
+    if torch.compiler.is_compiling():  # as in quaternion_multiply
+        w, x, y, z = q.unbind(-1)
+        R = [w * w + x * x - y * y - z * z, 2 * (x * y - w * z), 2 * (x * z + w * y)]
+        R += [2 * (x * y + w * z), w * w - x * x + y * y - z * z, 2 * (y * z - w * x)]
+        R += [2 * (x * z - w * y), 2 * (y * z + w * x), w * w - x * x - y * y + z * z]
+        return torch.stack(R, -1).view(-1, 3, 3)
     return ((q.unsqueeze(2) * q.unsqueeze(1)).view(-1, 16) @ on(_C, q).view(16, 9)).view(-1, 3, 3)
 
 
 def quaternion_apply(q: torch.Tensor, v: torch.Tensor) -> torch.Tensor:
-    return (quaternion_to_matrix(q) @ v.unsqueeze(-1)).squeeze(-1)
+    return matmul(quaternion_to_matrix(q), v.unsqueeze(-1)).squeeze(-1)
+
+
+def matmul(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
+    """``a @ b`` for batches of small matrices; in a compiled kernel, as products and a sum that fuse with the ops
+    around them (a matrix product is a library call of its own)."""
+    if torch.compiler.is_compiling():
+        return (a.unsqueeze(-1) * b.unsqueeze(-3)).sum(-2)
+    return a @ b
 
 
 def axis_angle_to_quaternion(w: torch.Tensor) -> torch.Tensor:
@@ -133,7 +158,7 @@ def _axis_near_pi(R: torch.Tensor, cos: torch.Tensor, v: torch.Tensor) -> torch.
     (R + R^T)/2 = cos I + (1 - cos) a a^T, with the sign of v."""
     aaT = ((R + R.transpose(1, 2)) / 2 - cos.unsqueeze(-1) * on(_EYE3, R)) / (1 - cos).clamp_min(1e-6).unsqueeze(-1)
     k = aaT.diagonal(dim1=1, dim2=2).argmax(-1)
-    col = aaT[torch.arange(len(R), device=R.device), :, k]
+    col = aaT[torch.arange(R.shape[0], device=R.device), :, k]
     axis = col / col.norm(dim=-1, keepdim=True).clamp_min(1e-9)
     return torch.where((axis * v).sum(-1, keepdim=True) < 0, -axis, axis)
 
