@@ -106,6 +106,8 @@ class Kernel:
     def _compile(self, inputs: tuple, staging: Path):
         """Export with a dynamic number of rows (from examples of 2 rows: export specializes a size of 1) and
         compile into ``staging/kernel.pt2``."""
+        import torch._inductor  # only where a package is built: it adds 1.3 s to a process's start
+
         print(f"asymdex_ms: compiling {self.name} (once per machine, ~30 s)", file=sys.stderr, flush=True)
         examples = tuple(x[:1].expand(2, *x.shape[1:]).contiguous() for x in inputs)
         rows = torch.export.Dim("rows", min=1)
@@ -123,7 +125,7 @@ class Kernel:
 
 def _load(package: Path, device: torch.device):
     """The package's loader, called with a flat list of tensors. Not through ``torch._inductor.aoti_load_package``:
-    importing torch._inductor adds ~2 s to every process's start, and its wrapper parses the package's input and
+    importing torch._inductor adds 1.3 s to every process's start, and its wrapper parses the package's input and
     output specs on every call (~50 us)."""
     index = -1 if device.type == "cpu" else (device.index or 0)
     return torch._C._aoti.AOTIModelPackageLoader(str(package), "model", True, 1, index)
