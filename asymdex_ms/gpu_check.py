@@ -48,6 +48,7 @@ import tempfile
 import time
 import traceback
 from dataclasses import asdict, dataclass, field
+from functools import partial
 from pathlib import Path
 
 import gymnasium as gym
@@ -541,8 +542,7 @@ def check_speed_sizes(report: Report, env_id: str, sizes: Sizes, ppo: bool):
     for n in extra:
         report.run(row, env_id, f"speed_{n}", lambda n=n: speed_at(env_id, n, sizes), _speed_line)
     if env_id == PPO_TASK:  # the compiled control path at the first size (its first run builds the kernels)
-        compiled = lambda: speed_at(env_id, sizes.envs, sizes, compiled=True)  # noqa: E731
-        report.run(row, env_id, "speed_compiled", compiled, _speed_line)
+        report.run(row, env_id, "speed_compiled", partial(speed_at, env_id, sizes.envs, sizes, True), _speed_line)
 
 
 def _env_only_speed(result: dict, num_envs: int) -> float | None:
