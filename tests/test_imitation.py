@@ -94,8 +94,9 @@ def test_converted_actions_replay_the_recorded_episodes(env_factory, demos, spac
                 *_, info = env.step(converted)
                 success |= bool(info["success"].any())
                 error = float((_positions(u.get_state_dict())[0] - recorded[t + 1]).abs().max())
-                # the same targets to float32 rounding: the same motion until contacts amplify the rounding
-                assert bool(exact.all()) and error < (1e-6 if t < 5 else 1e-3 if t < 15 else np.inf), (t, error)
+                # the same targets to float32 rounding: the same motion, until contacts amplify the rounding (in
+                # sym and asym, from 2e-7 m after the first step of Switch-v1's seed 1 by ~15x a step)
+                assert bool(exact.all()) and error < (1e-6 if t < 2 else np.inf), (t, error)
             assert success == episode["success"]
 
 

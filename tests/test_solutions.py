@@ -16,6 +16,7 @@ from asymdex_ms import solve
 from asymdex_ms.envs.relative_control import relative_pose
 from asymdex_ms.geometry import se3
 from asymdex_ms.solutions import SOLUTIONS
+from asymdex_ms.solutions.approach import within_step
 
 
 @pytest.mark.parametrize("env_id", sorted(SOLUTIONS))
@@ -67,6 +68,52 @@ def test_the_block_is_dropped_into_the_cup():
     assert touch[0] == 0.0
 
 
+def test_a_command_too_large_for_a_step_is_scaled_down_with_its_direction_kept():
+    command = torch.tensor([[3.0, -1.5, 0.3], [0.2, -0.1, 0.05], [0.0, 0.0, -2.0]])
+    fitted = within_step(command)
+    assert torch.allclose(fitted, torch.tensor([[1.0, -0.5, 0.1], [0.2, -0.1, 0.05], [0.0, 0.0, -1.0]]))
+
+
+@pytest.mark.parametrize("env_id", ["BlockInCup-v1", "BottleCap-v1"])
+def test_the_solution_acts_on_the_state_not_on_where_its_episode_started(env_id):
+    """What a student imitating the solution needs: from the same state, a solution reset on another episode's start
+    acts the same (these two once held an orientation taken at reset, which the student does not observe)."""
+    env = make(env_id)
+    first, second = SOLUTIONS[env_id](env), SOLUTIONS[env_id](env)
+    env.reset(seed=1)
+    second.reset(env)
+    env.reset(seed=0)
+    first.reset(env)
+    for _ in range(5):
+        env.step(first.act(env))
+    actions = first.act(env), second.act(env)
+    env.close()
+    assert torch.equal(first.phase, second.phase)
+    torch.testing.assert_close(*actions)
+
+
+@pytest.mark.parametrize("env_id", ["BlockInCup-v1", "Stack-v1", "Pour-v1"])
+def test_a_solution_carrying_an_object_labels_the_way_back_to_its_grasp(env_id):
+    """Where a student's fingers have drifted open, the solution's finger action takes them back (a zero action, as
+    on the solution's own episodes, would leave them open)."""
+    env = make(env_id)
+    solution = SOLUTIONS[env_id](env)
+    env.reset(seed=0)
+    solution.reset(env)
+    u = env.unwrapped
+    grasp = u.finger_targets("dominant").clone()
+    k = grasp.shape[-1]
+    assert solution.act(env)[:, :k].abs().max() == 0.0
+    drift = torch.zeros(env.action_space.shape)
+    drift[:, :k] = -0.5  # a student's step that moves every dominant finger target 0.05 rad
+    env.step(drift)
+    back = grasp - u.finger_targets("dominant")
+    fingers = solution.act(env)[:, :k]
+    env.close()
+    assert back.abs().max() > 0.04
+    torch.testing.assert_close(fingers, back / u.finger_action_scale)
+
+
 def test_the_small_cup_is_nested_and_the_big_one_stays_in_its_grasp():
     """Stack-v1's success is a nesting: the small cup upright down inside the big one, which the facilitating hand
     still holds where its grasp put it (within 1 cm)."""
@@ -84,7 +131,8 @@ def test_the_small_cup_is_nested_and_the_big_one_stays_in_its_grasp():
 def test_the_beans_are_poured_and_a_dip_does_not_count(monkeypatch):
     """Pour-v1's success is a pour: the small cup ends tipped past horizontal with the beans in the big cup, which
     stays upright. The same solution without its tip lowers the upright small cup into the big one's mouth: that
-    meets the paper's rim test (rims within 3.5 cm, the big cup upright) with no bean poured, and is no success."""
+    meets the paper's rim test (rims within 3.5 cm, the big cup upright) with at most a spilled bean or two, far
+    from the share a pour needs, and is no success."""
     from asymdex_ms.solutions import pour
 
     env, info = _solved("Pour-v1", seed=0)
@@ -106,12 +154,12 @@ def test_the_beans_are_poured_and_a_dip_does_not_count(monkeypatch):
         assert not info["success"][0]
         if (terminated | truncated).any():
             break
+    needed = env.unwrapped.poured_share * len(env.unwrapped.beans)
     env.close()
-    assert rims_met and poured == 0
+    assert rims_met and poured <= 2 < needed
 
 
-DIP_SEED = 1  # a seed where the dip meets the paper's rim test (as the first episode of a fresh env; 4 until the
-# CPU sim's arm IK went to pinocchio, whose arithmetic changed every step's last bits: now 1 and 2 of seeds 0-3)
+DIP_SEED = 1  # a seed where the dip meets the paper's rim test, as the first episode of a fresh env
 
 
 def test_the_index_fingertip_presses_the_rocker_and_the_switch_stays_in_its_grasp():

@@ -34,18 +34,24 @@ def orientation(x: torch.Tensor, y: torch.Tensor, z: torch.Tensor) -> torch.Tens
 
 
 def finger_action(u, goal: torch.Tensor) -> torch.Tensor:
-    """The dominant finger action (N, k) that moves the finger targets towards ``goal`` (rad), one step's reach."""
+    """The dominant finger action (N, k) that moves the finger targets towards ``goal`` (rad), one step's reach.
+    A solution holds a grasp with ``finger_action(u, grasp)`` (the targets at reset), not with a zero action: on its
+    own episodes the two are the same, but on a student's, whose finger actions add up to a drift, only the first
+    labels the way back (a zero label lets a student's slow opening drop the block)."""
     return (goal - u.finger_targets("dominant")) / u.finger_action_scale
+
+
+def within_step(command: torch.Tensor) -> torch.Tensor:
+    """A move or turn command (N, 3, in action units) scaled down as a whole until it fits the action's box: its
+    direction is kept. Clipping each part instead would make the action a sign function of the error wherever it is
+    large (most of a reach), which a policy imitating the solution cannot fit near the error's zero crossings."""
+    return command / command.abs().amax(dim=-1, keepdim=True).clamp_min(1.0)
 
 
 def asymdex_action(u, fingers: torch.Tensor, move: torch.Tensor, turn: torch.Tensor) -> torch.Tensor:
     """The flat action of the asymdex space: the finger action (N, k), then the relative base command, a move (m)
-    and a turn (rad, a rotation vector) of the dominant base in P_f; each part clipped to what one step allows."""
+    and a turn (rad, a rotation vector) of the dominant base in P_f, each scaled to what one step allows."""
     return torch.cat(
-        [
-            fingers.clamp(-1, 1),
-            (move / u.base_position_scale).clamp(-1, 1),
-            (turn / u.base_rotation_scale).clamp(-1, 1),
-        ],
+        [fingers.clamp(-1, 1), within_step(move / u.base_position_scale), within_step(turn / u.base_rotation_scale)],
         dim=-1,
     )

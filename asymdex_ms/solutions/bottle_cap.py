@@ -17,6 +17,11 @@ from asymdex_ms.solutions.approach import asymdex_action, finger_action, orienta
 ALIGN, INSERT, SQUEEZE, PULL = range(4)
 # between the index and middle distal phalanges with the fingers straight, in the dominant base frame (m)
 GRIP_POINT = (0.022, 0.0, 0.457)
+# Where the fingers point, in P_f: the world's up seen from the bottle, averaged over seeds 0-19 (the bottle lies in
+# the facilitating hand, so this varies by 0.2 rad between seeds). A fixed direction keeps every action a function
+# of what the asymdex space observes, which does not include the world's up; a student imitating the solution needs
+# that, and the solution succeeds as often (18/20 on seeds 0-19 either way).
+FINGERS_IN_P_F = (-0.08, -0.924, 0.2)
 # where the grip point goes in each phase: this far from the seated cap's centre along the bottle axis (m)
 GOAL_ALONG_AXIS = (0.06, 0.0, 0.0, 0.12)
 SPREAD = dict(FFJ3=0.35, MFJ3=-0.35)  # the index and middle fingers apart: the cap fits between them
@@ -35,19 +40,16 @@ class BottleCapSolution:
             torch.tensor([0.0, 0.0, u.cap_seat], device=u.device)
             + torch.tensor(GOAL_ALONG_AXIS, device=u.device)[:, None] * axis
         )
+        # the grip orientation in P_f: the palm facing the cap's end face (the base's y along the bottle axis), the
+        # fingers (the base's z) as close to FINGERS_IN_P_F as that allows
+        axis = axis[None]
+        up = perpendicular(torch.tensor([FINGERS_IN_P_F], device=u.device), axis)
+        self.q_grip = orientation(torch.linalg.cross(axis, up), axis, up)
 
     def reset(self, env):
-        """Plan the grip orientation in P_f: the palm facing the cap's end face (the base's y along the bottle
-        axis), the fingers pointing as close to the world's up as that allows (the bottle lies in the hand, so
-        its axis is never vertical). Call it after each reset of all envs: the plan restarts for every env."""
+        """Call after each reset of all envs: the plan restarts for every env."""
         u = env.unwrapped
-        n, P_f = u.num_envs, u.facilitating_object.pose
-        axis = torch.tensor([0.0, 0.0, 1.0], device=u.device).expand(n, 3)
-        up = se3.quaternion_apply(
-            se3.quaternion_invert(P_f.q), torch.tensor([[0.0, 0.0, 1.0]], device=u.device).expand(n, 3)
-        )
-        up = perpendicular(up, axis)
-        self.q_grip = orientation(torch.linalg.cross(axis, up), axis, up)
+        n = u.num_envs
         self.phase = torch.zeros(n, dtype=torch.long, device=u.device)
         self.since = torch.zeros(n, dtype=torch.long, device=u.device)
 
@@ -55,8 +57,9 @@ class BottleCapSolution:
         u = env.unwrapped
         P_f, base = u.facilitating_object.pose, u.dominant.base_link.pose
         p_rel, q_rel = relative_pose(P_f.p, P_f.q, base.p, base.q)
-        position_error = self.goals[self.phase] - se3.quaternion_apply(self.q_grip, self.grip.expand_as(p_rel)) - p_rel
-        rotation_error = se3.rotation_error(self.q_grip, q_rel)
+        q_grip = self.q_grip.expand_as(q_rel)
+        position_error = self.goals[self.phase] - se3.quaternion_apply(q_grip, self.grip.expand_as(p_rel)) - p_rel
+        rotation_error = se3.rotation_error(q_grip, q_rel)
         fingers = finger_action(u, self.fingers[self.phase])
         self._advance(position_error.norm(dim=-1), rotation_error.norm(dim=-1))
         return asymdex_action(u, fingers, position_error, rotation_error)

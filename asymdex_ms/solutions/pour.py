@@ -13,7 +13,7 @@ import torch
 
 from asymdex_ms.envs.relative_control import relative_pose
 from asymdex_ms.geometry import se3
-from asymdex_ms.solutions.approach import asymdex_action, in_frame, rising_first
+from asymdex_ms.solutions.approach import asymdex_action, finger_action, in_frame, rising_first, within_step
 
 CARRY, TIP, LOWER = range(3)
 POUR_HEIGHT, LOWER_HEIGHT = 0.10, 0.02  # m from the big cup's rim up to the small cup's
@@ -42,6 +42,7 @@ class PourSolution:
         self.tip_axis = torch.zeros(n, 3, device=self.device)
         self.phase = torch.zeros(n, dtype=torch.long, device=self.device)
         self.since = torch.zeros(n, dtype=torch.long, device=self.device)
+        self.grasp = u.finger_targets("dominant").clone()  # the handle grasp, held (``approach.finger_action``)
 
     @staticmethod
     def _q_rel(u):
@@ -79,8 +80,8 @@ class PourSolution:
         # The turn is about the base's origin: it would swing the rim (and the cup's body into the big cup) by
         # turn x (rim - base) unless the move takes that back.
         turn = TURN_GAIN * se3.rotation_error(goal, q_rel)
-        turn = (turn / u.base_rotation_scale).clamp(-1, 1) * u.base_rotation_scale  # what the action will do
+        turn = within_step(turn / u.base_rotation_scale) * u.base_rotation_scale  # what the action will do
         base = in_frame(P_f, u.dominant.base_link.pose.p)
         move = GAIN * error - torch.linalg.cross(turn, rim_d - base)
-        fingers = torch.zeros_like(u.finger_targets("dominant"))  # the handle grasp holds as it is
+        fingers = finger_action(u, self.grasp)
         return asymdex_action(u, fingers, move, turn)

@@ -10,7 +10,7 @@ mouth).
 import torch
 
 from asymdex_ms.geometry import se3
-from asymdex_ms.solutions.approach import asymdex_action, in_frame, rising_first
+from asymdex_ms.solutions.approach import asymdex_action, finger_action, in_frame, rising_first
 
 CARRY, LOWER = range(2)
 # the small cup's centre in P_f: over the mouth (its bottom 3 cm above the rim), then 1 cm below where it rests
@@ -30,6 +30,7 @@ class StackSolution:
         u = env.unwrapped
         self.phase = torch.zeros(u.num_envs, dtype=torch.long, device=u.device)
         self.last = in_frame(u.cup_f.pose, u.cup_d.pose.p)
+        self.grasp = u.finger_targets("dominant").clone()  # the handle grasp, held (``approach.finger_action``)
 
     def act(self, env) -> torch.Tensor:
         u = env.unwrapped
@@ -44,5 +45,8 @@ class StackSolution:
         error = torch.where((self.phase == CARRY)[:, None], rising_first(error), error)
         aligned = (error.norm(dim=-1) < ALIGNED[0]) & (angle < ALIGNED[1])
         self.phase = torch.where((self.phase == CARRY) & aligned, LOWER, self.phase)
-        fingers = torch.zeros(u.num_envs, env.action_space.shape[-1] - 6, device=u.device)
-        return asymdex_action(u, fingers, GAIN * error - DAMPING * velocity, TURN_GAIN * turn_error)
+        fingers = finger_action(u, self.grasp)
+        # each axis at up to its own full step: with the command's direction kept instead (``approach.within_step``)
+        # the carry slows across while it rises, and the swinging cup falls on 4 of seeds 0-19 (20/20 so)
+        move = (GAIN * error - DAMPING * velocity).clamp(-u.base_position_scale, u.base_position_scale)
+        return asymdex_action(u, fingers, move, TURN_GAIN * turn_error)
