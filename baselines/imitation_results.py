@@ -4,9 +4,9 @@ runs and PPO runs from an imitation start beside plain ones.
 For each DAgger run directory: the round whose evaluation (seeds ``seed + 10000 + i``) was highest is picked, and
 its checkpoint is tested anew on ``--test-episodes`` seeds ``seed + 20000 + i``, which neither the rounds nor the
 pick saw, so the tested rate is not inflated by the pick. A run's test is kept in its ``test.json`` and reused while
-the pick is the same. With ``--ship DIR`` the picked checkpoint is copied to ``DIR/<env id>.pt``. ``--bc`` takes
-``bc.json`` files of ``python -m asymdex_ms.bc``, ``--ppo`` PPO run directories (their ``eval.csv`` and
-``config.json``). Writes the raw results (JSON) and the page's tables (Markdown).
+the pick is the same. With ``--ship DIR`` each task's asymdex run of the lowest seed has its picked checkpoint copied to
+``DIR/<env id>.pt``. ``--bc`` takes ``bc.json`` files of ``python -m asymdex_ms.bc``, ``--ppo`` PPO run directories
+(their ``eval.csv`` and ``config.json``). Writes the raw results (JSON) and the page's tables (Markdown).
 
     python baselines/imitation_results.py --runs runs/*dagger* --bc runs/*bc*/bc.json --ppo runs/ppo_* \
         --json-out docs/results/imitation/results.json --markdown-out docs/results/imitation/tables.md --ship policies
@@ -94,6 +94,18 @@ def test_run(run: Path, episodes: int) -> dict:
         checkpoint=str(checkpoint) if checkpoint.is_file() else None,
         minutes=sum(float(r["seconds"]) for r in rows) / 60,
     )
+
+
+def ship(results: list, folder: Path):
+    """Copy each task's shipped policy to ``folder/<env id>.pt``: of its asymdex runs, the one of the lowest seed
+    (the seed-1 run that the docs name), its picked round."""
+    shipped = {}
+    for result in sorted(results, key=lambda r: r["seed"]):
+        if result["space"] == "asymdex" and result["checkpoint"] and result["env_id"] not in shipped:
+            shipped[result["env_id"]] = result["checkpoint"]
+    folder.mkdir(parents=True, exist_ok=True)
+    for env_id, checkpoint in shipped.items():
+        shutil.copyfile(checkpoint, folder / f"{env_id}.pt")
 
 
 def bootstrap_mean(values: list, resamples: int = 10_000, seed: int = 0) -> tuple:
@@ -223,9 +235,8 @@ def main(args: Args) -> list:
     for run in runs:
         results.append(test_run(run, args.test_episodes))
         print(json.dumps({k: v for k, v in results[-1].items() if k != "rounds"}), flush=True)
-        if args.ship and results[-1]["checkpoint"]:
-            Path(args.ship).mkdir(parents=True, exist_ok=True)
-            shutil.copyfile(results[-1]["checkpoint"], Path(args.ship) / f"{results[-1]['env_id']}.pt")
+    if args.ship:
+        ship(results, Path(args.ship))
     seeds = over_seeds(results)
     bcs, ppos = [bc_row(p) for p in args.bc], [ppo_row(Path(r)) for r in args.ppo]
     meta = provenance("python baselines/imitation_results.py (see args)")
