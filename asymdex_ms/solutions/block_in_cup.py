@@ -5,8 +5,8 @@ chase the cup. The block's measured position is steered to a point on the cup's 
 rising first: ``approach.rising_first``). The relative command turns nothing, so the hand keeps its orientation
 relative to the cup. A student imitating the solution needs its actions to follow from the state, not from the
 episode's start: a turn back to the hand's orientation at reset would not (it varies by up to 2.2 rad between seeds,
-and the student does not see it). Over the mouth the dominant fingers open at 0.03 rad per step and the block drops in (opened at the
-full 0.1 rad per step, they fling the block sideways).
+and the student does not see it). Over the mouth the dominant fingers open at 0.03 rad per step and the block drops
+in (opened at the full 0.1 rad per step, they fling the block sideways).
 """
 
 import torch
