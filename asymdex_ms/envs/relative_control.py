@@ -54,11 +54,7 @@ def _split_relative_command_rows(P_f_p, P_f_q, xi_d_p, xi_d_q, delta_p, delta_ro
     return W_d_p, W_d_q, W_f_p, W_f_q
 
 
-def _relative_pose_rows(frame_p, frame_q, p, q):
-    return relative_pose(frame_p, frame_q, p, q)
-
-
-compiled_relative_pose = Kernel(_relative_pose_rows, "relative_pose")
+compiled_relative_pose = Kernel(relative_pose, "relative_pose")
 """`relative_pose` compiled."""
 
 compiled_split_relative_command = Kernel(_split_relative_command_rows, "split_relative_command")
