@@ -47,7 +47,7 @@ class BottleCapEnv(BimanualEnv):
     Why "held": with the distance alone, a swipe or flick counts. One fingertip dragging the cap along the
     axis takes it off, as does an accidental flick, and a palm-down hand rolling about its forearm flicks it
     off in 12 steps; none of these grips the cap. The reference solution (``asymdex_ms/solutions/bottle_cap.py``:
-    a scissor grip between the index and middle fingers, then a pull; its alignment may take 70 steps) meets
+    a scissor grip between the index and middle fingers, then a pull) meets
     this condition (`python -m asymdex_ms.solve --env-id BottleCap-v1 --episodes 60`; measured:
     docs/results/solutions.md). "Held" reads PhysX's contacts of the
     last physics step, which a saved state does not hold: right after ``set_state_dict``, before a step,
