@@ -92,29 +92,25 @@ def test_the_solution_acts_on_the_state_not_on_where_its_episode_started(env_id)
     torch.testing.assert_close(*actions)
 
 
-@pytest.mark.parametrize("env_id, steps", [("BottleCap-v1", 70), ("Stack-v1", 90)])
-def test_a_solution_reads_its_phase_from_the_state(env_id, steps):
-    """BottleCap-v1's phases (align, insert, squeeze, pull) and Stack-v1's (carry, lower) follow from the state alone:
-    a solution made at any step of an episode is in the phase of the one that ran from its start, through every
-    phase (a step counter or a latch would put the fresh one back in the first). BottleCap-v1's then acts the same;
-    Stack-v1's damps the cup's velocity, which it measures from its last step."""
-    env = make(env_id)
-    running = SOLUTIONS[env_id](env)
+def test_the_cap_solution_reads_its_phase_from_the_state():
+    """BottleCap-v1's phases (align, insert, squeeze, pull) follow from the state alone: a solution made at any step
+    of an episode acts as the one that ran from its start, through every phase (a step counter or a latch would put
+    the fresh one back in the first)."""
+    env = make("BottleCap-v1")
+    running = SOLUTIONS["BottleCap-v1"](env)
     env.reset(seed=0)
     running.reset(env)
     phases = set()
-    for _ in range(steps):
+    for _ in range(70):
         action = running.act(env)
-        fresh = SOLUTIONS[env_id](env)
+        fresh = SOLUTIONS["BottleCap-v1"](env)
         fresh.reset(env)
-        fresh_action = fresh.act(env)
+        torch.testing.assert_close(fresh.act(env), action)
         assert torch.equal(fresh.phase, running.phase)
-        if env_id == "BottleCap-v1":
-            torch.testing.assert_close(fresh_action, action)
         phases.add(int(running.phase[0]))
         env.step(action)
     env.close()
-    assert phases == set(range(4 if env_id == "BottleCap-v1" else 2))
+    assert phases == {0, 1, 2, 3}
 
 
 @pytest.mark.parametrize("env_id", ["BlockInCup-v1", "Stack-v1", "Pour-v1"])

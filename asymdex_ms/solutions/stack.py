@@ -4,7 +4,7 @@ Planned in P_f (the big cup's frame), where the relative command acts (Eq. 1), s
 cup's measured axis is turned onto the big cup's, and its measured centre is steered to a point on that axis above
 the rim (rising first near the cup), then down the axis until it rests nested. The small cup hangs from its handle
 in the grip and swings: the steering damps its measured velocity (without damping, the cup circles over the
-mouth: 11 of seeds 0-19 succeed). Whether it carries or lowers is read from the state, not latched.
+mouth).
 """
 
 import torch
@@ -17,9 +17,6 @@ CARRY, LOWER = range(2)
 # nested on the big cup's bottom (0.015 m above the big cup's centre), so that it is pressed down
 GOALS = ((0.0, 0.0, 0.13), (0.0, 0.0, 0.005))
 ALIGNED = 0.003, 0.03  # m, rad: close enough over the mouth to go down
-# on the way down: within ALIGNED[0] of the axis, widening by LOWERING[2] per metre below the point over the mouth
-# up to LOWERING[0] (m), and upright within LOWERING[1] (rad)
-LOWERING = 0.01, 0.06, 0.5
 GAIN, DAMPING = 0.3, 1.0  # share of the position error, and of the last step's motion, commanded per step
 TURN_GAIN = 0.2
 
@@ -29,20 +26,11 @@ class StackSolution:
         self.goals = torch.tensor(GOALS, device=env.unwrapped.device)
 
     def reset(self, env):
-        """The cup's position, for its velocity, and the grasp; call after each reset of all envs."""
+        """Call after each reset of all envs: the plan restarts for every env."""
         u = env.unwrapped
+        self.phase = torch.zeros(u.num_envs, dtype=torch.long, device=u.device)
         self.last = in_frame(u.cup_f.pose, u.cup_d.pose.p)
         self.grasp = u.finger_targets("dominant").clone()  # the handle grasp, held (``approach.finger_action``)
-
-    def phase_of(self, cup: torch.Tensor, angle: torch.Tensor) -> torch.Tensor:
-        """The phase (N,) that the observed state is in, with no memory of the episode: lowering once over the mouth
-        (within ``ALIGNED`` of the point above it) and on while the cup goes down the axis (within ``LOWERING``'s
-        funnel), carrying anywhere else. ``cup``: the small cup's centre in P_f; ``angle``: its axis's tilt (rad)."""
-        over = ((self.goals[CARRY] - cup).norm(dim=-1) < ALIGNED[0]) & (angle < ALIGNED[1])
-        lateral, below = cup[:, :2].norm(dim=-1), self.goals[CARRY, 2] - cup[:, 2]
-        funnel = (ALIGNED[0] + LOWERING[2] * below).clamp(max=LOWERING[0])
-        going_down = (lateral < funnel) & (angle < LOWERING[1]) & (below > 0.0)
-        return torch.where(over | going_down, LOWER, CARRY)
 
     def act(self, env) -> torch.Tensor:
         u = env.unwrapped
@@ -53,9 +41,10 @@ class StackSolution:
         spin = torch.linalg.cross(axis, up)
         angle = torch.atan2(spin.norm(dim=-1), (axis * up).sum(-1))
         turn_error = spin / spin.norm(dim=-1, keepdim=True).clamp_min(1e-9) * angle[:, None]
-        self.phase = self.phase_of(cup, angle)
         error = self.goals[self.phase] - cup
         error = torch.where((self.phase == CARRY)[:, None], rising_first(error), error)
+        aligned = (error.norm(dim=-1) < ALIGNED[0]) & (angle < ALIGNED[1])
+        self.phase = torch.where((self.phase == CARRY) & aligned, LOWER, self.phase)
         fingers = finger_action(u, self.grasp)
         # each axis at up to its own full step: with the command's direction kept instead (``approach.within_step``)
         # the carry slows across while it rises, and the swinging cup falls on 4 of seeds 0-19 (20/20 so)
