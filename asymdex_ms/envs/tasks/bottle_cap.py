@@ -47,12 +47,11 @@ class BottleCapEnv(BimanualEnv):
     Why "held": with the distance alone, a swipe or flick counts. One fingertip dragging the cap along the
     axis takes it off, as does an accidental flick, and a palm-down hand rolling about its forearm flicks it
     off in 12 steps; none of these grips the cap. The reference solution (``asymdex_ms/solutions/bottle_cap.py``:
-    a scissor grip between the index and middle fingers, then a pull) meets
-    this condition (`python -m asymdex_ms.solve --env-id BottleCap-v1 --episodes 60`; measured:
-    docs/results/solutions.md). "Held" reads PhysX's contacts of the
-    last physics step, which a saved state does not hold: right after ``set_state_dict``, before a step,
-    ``evaluate`` reports a gripped cap as not held. ``info["cap_held"]`` is evaluated only once the cap is off
-    its seat (False before).
+    a scissor grip between the index and middle fingers, then a pull) meets this condition (`python -m
+    asymdex_ms.solve --env-id BottleCap-v1 --episodes 60`; measured: docs/results/solutions.md). "Held" reads
+    PhysX's contacts of the last physics step, which a saved state does not hold: right after ``set_state_dict``,
+    before a step, ``evaluate`` reports a gripped cap as not held. ``info["cap_held"]`` is evaluated only once the
+    cap is off its seat (False before).
 
     **Failure:** the bottle falls to the ground (episodes also end at the time limit: 125 control
     steps, Bi-DexHands' length for this task, ~2.1 s at 60 Hz).
