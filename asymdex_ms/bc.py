@@ -41,11 +41,15 @@ class Args:
     train_steps: int = 4000
     batch_size: int = 256
     learning_rate: float = 1e-3
+    """Adam's learning rate at the start of each fit; it anneals to zero on a cosine"""
     eval_episodes: int = 50
     seed: int = 1
     exp_name: str | None = None
     """run name; default <env-id>__<space>__bc<K>__<seed>"""
     runs_dir: str = "runs"
+    previous_action: bool = False
+    """the student observes its previous action (the Shadow tasks' observation holds it, as in the paper); a student
+    that sees it learns to repeat it"""
     env_kwargs: dict = field(default_factory=dict)
     """extra kwargs for gym.make as NAME VALUE pairs, as ppo's"""
 
@@ -117,6 +121,7 @@ def main(args: Args) -> dict:
     if not 0.0 < args.val_fraction < 1.0:
         raise cli.UserError(f"--val-fraction must be in (0, 1), got {args.val_fraction}")
     cli.check_env_id(args.env_id)
+    imitation.check_env_kwargs(args.env_kwargs)
     meta, demos, source = read_demos(args.demos, args.env_id, args.space)
     available = len(meta["episodes"])
     k = available if args.num_demos is None else args.num_demos
@@ -126,7 +131,8 @@ def main(args: Args) -> dict:
         )
     run_dir = Path(args.runs_dir) / (args.exp_name or f"{args.env_id}__{args.space}__bc{k}__{args.seed}")
     cli.check_can_make_dir(run_dir)
-    kwargs = ppo.make_env_kwargs(ppo.Args(env_id=args.env_id, space=args.space, env_kwargs=args.env_kwargs))
+    student = imitation.student_env_kwargs(args.env_kwargs, args.previous_action)
+    kwargs = ppo.make_env_kwargs(ppo.Args(env_id=args.env_id, space=args.space, env_kwargs=student))
     env = gym.make(args.env_id, num_envs=1, sim_backend="cpu", render_backend="none", **kwargs)
     env.reset(seed=args.seed)
     held_out = max(1, math.ceil(args.val_fraction * k))
@@ -142,7 +148,7 @@ def main(args: Args) -> dict:
         demos.close()
     train_obs, train_actions = (torch.cat(x) for x in zip(*parts["train"], strict=True))
     val_obs, val_actions = (torch.cat(x) for x in zip(*parts["val"], strict=True))
-    run_args = imitation.policy_args(args.env_id, args.space, args.seed, args.env_kwargs)
+    run_args = imitation.policy_args(args.env_id, args.space, args.seed, student)
     torch.manual_seed(args.seed)
     agent = ppo.Agent(train_obs.shape[1], train_actions.shape[1], run_args)
     loss = imitation.fit(

@@ -63,6 +63,7 @@ class Args:
     """train a new actor each round instead of training the last one further"""
     batch_size: int = 256
     learning_rate: float = 1e-3
+    """Adam's learning rate at the start of each fit; it anneals to zero on a cosine"""
     eval_episodes: int = 50
     """deterministic evaluation episodes after each round"""
     seed: int = 1
@@ -71,6 +72,9 @@ class Args:
     runs_dir: str = "runs"
     resume: str | None = None
     """a run directory to continue (more --rounds may be given)"""
+    previous_action: bool = False
+    """the student observes its previous action (the Shadow tasks' observation holds it, as in the paper); a student
+    that sees it learns to repeat it"""
     env_kwargs: dict = field(default_factory=dict)
     """extra kwargs for gym.make as NAME VALUE pairs, as ppo's"""
 
@@ -89,6 +93,7 @@ def check_args(args: Args):
         raise cli.UserError(f"--beta-decay must be in [0, 1], got {args.beta_decay}")
     if not args.learning_rate > 0:
         raise cli.UserError(f"--learning-rate must be positive, got {args.learning_rate}")
+    imitation.check_env_kwargs(args.env_kwargs)
 
 
 def run_episode(env, expert: imitation.Expert, agent: ppo.Agent, beta: float, seed: int) -> dict:
@@ -141,7 +146,8 @@ def main(args: Args) -> dict:
     saved = _load(run_dir) if args.resume else None
     if saved is not None:  # the saved run's settings, with this call's number of rounds if given
         rounds = saved["args"]["rounds"] if args.rounds is None else args.rounds
-        args = Args(**{**saved["args"], "rounds": rounds, "resume": str(run_dir)})
+        # a run saved without ``previous_action`` is one whose student observed it
+        args = Args(**{"previous_action": True, **saved["args"], "rounds": rounds, "resume": str(run_dir)})
     args = replace(args, rounds=4 if args.rounds is None else args.rounds)
     check_args(args)
     if saved is None:
@@ -158,11 +164,12 @@ def main(args: Args) -> dict:
 
 def _rounds(args: Args, saved: dict | None, run_dir: Path) -> dict:
     """Round 0 (or the round after the saved one) to ``args.rounds``, each saved as it ends."""
-    kwargs = ppo.make_env_kwargs(ppo.Args(env_id=args.env_id, space=args.space, env_kwargs=args.env_kwargs))
+    student = imitation.student_env_kwargs(args.env_kwargs, args.previous_action)
+    kwargs = ppo.make_env_kwargs(ppo.Args(env_id=args.env_id, space=args.space, env_kwargs=student))
     env = gym.make(args.env_id, num_envs=1, sim_backend="cpu", render_backend="none", **kwargs)
     expert = imitation.Expert(env)
     obs_dim, act_dim = env.observation_space.shape[-1], env.action_space.shape[-1]
-    run_args = imitation.policy_args(args.env_id, args.space, args.seed, args.env_kwargs)
+    run_args = imitation.policy_args(args.env_id, args.space, args.seed, student)
     torch.manual_seed(args.seed)
     agent = ppo.Agent(obs_dim, act_dim, run_args)
     data = dict(obs=torch.zeros(0, obs_dim), actions=torch.zeros(0, act_dim))

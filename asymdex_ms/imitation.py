@@ -25,6 +25,19 @@ def policy_args(env_id: str, space: str, seed: int, env_kwargs: dict) -> ppo.Arg
     return ppo.Args(env_id=env_id, space=space, seed=seed, env_kwargs=dict(env_kwargs), exp_name=f"{env_id}__{space}")
 
 
+def student_env_kwargs(env_kwargs: dict, previous_action: bool) -> dict:
+    """The student's env kwargs: ``env_kwargs`` with the previous action in its observation or not
+    (``obs_previous_action``). A student that observes its previous action learns to repeat it, as the expert's
+    actions change little from step to step, and once stopped it keeps still: Switch-v1's round-0 DAgger student
+    (the expert's 30 episodes) succeeds in 0.38 of its episodes with it, 0.76 without."""
+    return {**env_kwargs, "obs_previous_action": previous_action}
+
+
+def check_env_kwargs(env_kwargs: dict):
+    if "obs_previous_action" in env_kwargs:
+        raise ppo.UserError("--env-kwargs obs_previous_action: set the student's with --[no-]previous-action")
+
+
 class Expert:
     """The task's reference solution as an expert in any space: ``label(env)`` is its action for the env's current
     state, in the env's space, and whether that space expresses it exactly (see ``envs.convert``). Call ``reset``
@@ -45,12 +58,16 @@ class Expert:
 
 def fit(agent: ppo.Agent, obs: torch.Tensor, actions: torch.Tensor, steps: int, batch_size: int, lr: float, seed: int):
     """Fit the actor's mean to ``actions`` on ``obs`` (M rows each), from the actor's current weights; the
-    normalizer is set to the data's statistics first. Returns the mean loss of the last tenth of the steps."""
+    normalizer is set to the data's statistics first. The learning rate anneals from ``lr`` to zero on a cosine, so
+    the fit ends at a settled point rather than wherever a step of Adam at full rate left it (a round-0 DAgger
+    student of Switch-v1 in docs/results/imitation.md: 0.06 success at a constant 1e-3, 0.48 annealed). Returns the
+    mean loss of the last tenth of the steps."""
     with torch.no_grad():
         agent.obs_rms.mean.copy_(obs.mean(0))
         agent.obs_rms.var.copy_(obs.var(0, unbiased=False))
         agent.obs_rms.count.fill_(float(len(obs)))
     optimizer = torch.optim.Adam(agent.actor.parameters(), lr=lr)
+    schedule = torch.optim.lr_scheduler.CosineAnnealingLR(optimizer, steps)
     generator = torch.Generator().manual_seed(seed)
     normalized, targets, losses = agent.obs_rms(obs), actions.clamp(-1.0, 1.0), []
     for _ in range(steps):
@@ -59,6 +76,7 @@ def fit(agent: ppo.Agent, obs: torch.Tensor, actions: torch.Tensor, steps: int, 
         optimizer.zero_grad()
         loss.backward()
         optimizer.step()
+        schedule.step()
         losses.append(loss.item())
     tail = losses[-max(1, steps // 10) :]
     return sum(tail) / len(tail)

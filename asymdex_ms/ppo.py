@@ -114,7 +114,8 @@ class Args:
     """a run directory to continue with its saved config (only --total-timesteps may be changed)"""
     init_checkpoint: str | None = None
     """start the actor and its observation normalizer from this checkpoint of the same env id and space (a policy of
-    python -m asymdex_ms.bc or asymdex_ms.dagger, or a PPO run's); the log-std starts at --init-log-std"""
+    python -m asymdex_ms.bc or asymdex_ms.dagger, or a PPO run's), in its env kwargs unless --env-kwargs gives them;
+    the log-std starts at --init-log-std"""
     critic_warmup_updates: int = 5
     """with --init-checkpoint: the first updates train the critic alone, on the started policy's rollouts, so that
     the first policy updates follow a fitted critic instead of undoing the start"""
@@ -348,6 +349,13 @@ def evaluate(args: Args, agent: Agent, episodes: int, video_path: str | None = N
         cli.check_writable(video_path)
         kwargs["render_mode"] = "rgb_array"
     env = gym.make(args.env_id, **kwargs)
+    observed = env.observation_space.shape[-1]
+    if observed != agent.obs_rms.mean.numel():
+        env.close()
+        raise UserError(
+            f"the policy observes {agent.obs_rms.mean.numel()} dims, {args.env_id} with env kwargs "
+            f"{args.env_kwargs} gives {observed}"
+        )
     device = next(agent.parameters()).device  # a GPU run's agent, evaluated in a CPU env
     frames, successes, returns = [], [], []
     for episode in range(episodes):
@@ -437,6 +445,8 @@ def train(args: Args, on_update: Callable[[dict], None] | None = None) -> Path:
         cli.check_can_make_dir(run_dir)
 
     start = _initial_policy(args) if args.init_checkpoint and not args.resume else None
+    if start is not None:  # the started policy's env kwargs (what it observes), unless given here
+        args = replace(args, env_kwargs={**start["config"].get("env_kwargs", {}), **args.env_kwargs})
     random.seed(args.seed)
     np.random.seed(args.seed)
     torch.manual_seed(args.seed)

@@ -26,6 +26,15 @@ def test_paper_dimensions(env_factory, env_id, space):
     assert env.unwrapped.single_action_space.shape == (PAPER_DIMS[space][1],)
 
 
+def test_the_previous_action_is_observed_as_the_kwarg_says(env_factory):
+    for value, dims in ((False, (62, 26)), ("true", (88, 26))):
+        env = env_factory("Switch-v1", obs_previous_action=value)
+        obs, _ = env.reset(seed=0)
+        assert (obs.shape[-1], env.action_space.shape[-1]) == dims
+    with pytest.raises(ValueError, match="obs_previous_action must be true or false"):
+        make("Switch-v1", obs_previous_action="maybe")
+
+
 @pytest.mark.parametrize("env_id", ARM_TASKS)
 @pytest.mark.parametrize("hand", list(ARM_DIMS))
 @pytest.mark.slow

@@ -11,6 +11,7 @@ import numpy as np
 import pytest
 import torch
 from conftest import NO_RANDOMIZATION
+from torch.optim.optimizer import register_optimizer_step_post_hook
 
 from asymdex_ms import bc, cli, dagger, imitation, ppo, rundir, solve
 from asymdex_ms.envs.convert import NotExpressible, convert
@@ -125,6 +126,18 @@ def test_fitting_lowers_the_loss_on_labelled_states():
     assert imitation.mse(agent, obs, actions) < before / 5
 
 
+def test_a_fit_anneals_its_learning_rate_to_zero():
+    obs, actions = torch.randn(64, 6), torch.zeros(64, 3)
+    rates = []
+    hook = register_optimizer_step_post_hook(lambda optimizer, *_: rates.append(optimizer.param_groups[0]["lr"]))
+    try:
+        imitation.fit(ppo.Agent(6, 3, ppo.Args()), obs, actions, steps=100, batch_size=16, lr=1e-3, seed=0)
+    finally:
+        hook.remove()
+    # the rate each step used: full at the first, then falling, near zero at the last
+    assert rates[0] == 1e-3 and rates == sorted(rates, reverse=True) and rates[-1] < 1e-5
+
+
 @pytest.fixture(scope="module")
 def bc_policy(demos, tmp_path_factory):
     runs = tmp_path_factory.mktemp("runs")
@@ -171,6 +184,8 @@ def test_a_dagger_round_then_a_resumed_one(tmp_path):
     assert resumed["rows"][-1]["expert_share"] == pytest.approx(0.5, abs=0.25)  # beta 0.5 in round 1
     state = torch.load(run / "checkpoints" / "latest.pt", weights_only=True)
     assert state["kind"] == "policy" and state["imitation"]["round"] == 1
+    # the student does not observe its previous action (asymdex: 88 dims with it), in both rounds
+    assert state["config"]["env_kwargs"] == {"obs_previous_action": False} and state["obs_dim"] == 62
     round_0 = ["--evaluate", "--checkpoint", str(run / "checkpoints" / "round_0.pt"), "--num-eval-episodes", "1"]
     assert ppo.cli_main(round_0)["episodes"] == 1 and (run / "config.json").is_file()
 
@@ -223,12 +238,21 @@ def test_bad_inputs_get_one_line(capsys, demos, tmp_path, bc_policy):
     assert "--episodes-per-round must be at least 1" in _one_line_error(
         capsys, dagger.cli_main, ["--episodes-per-round", "0", *runs]
     )
+    assert "--[no-]previous-action" in _one_line_error(
+        capsys, dagger.cli_main, ["--env-kwargs", "obs_previous_action", "true", *runs]
+    )
     _, checkpoint = bc_policy
     other_space = ["--env-id", "Switch-v1", "--space", "asymdex", "--init-checkpoint", str(checkpoint), *runs]
     assert "not of Switch-v1 in 'asymdex'" in _one_line_error(capsys, ppo.cli_main, other_space)
     other_layers = ["--env-id", "Switch-v1", "--space", "sym", "--init-checkpoint", str(checkpoint), "--actor-hidden"]
     assert "has actor layers (256, 256, 128)" in _one_line_error(
         capsys, ppo.cli_main, [*other_layers, "64", "64", *runs]
+    )
+    other_obs = torch.load(checkpoint, weights_only=True)
+    other_obs["config"]["env_kwargs"] = {}  # the env then observes the previous action, which the policy did not
+    torch.save(other_obs, tmp_path / "other_obs.pt")
+    assert "the policy observes 124 dims, Switch-v1 with env kwargs {} gives 176" in _one_line_error(
+        capsys, ppo.cli_main, ["--evaluate", "--checkpoint", str(tmp_path / "other_obs.pt")]
     )
     policy_as_run = tmp_path / "policy_run"
     policy_as_run.mkdir()

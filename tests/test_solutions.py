@@ -113,6 +113,25 @@ def test_the_cap_solution_reads_its_phase_from_the_state():
     assert phases == {0, 1, 2, 3}
 
 
+def test_the_switch_solution_reads_its_goals_from_the_state():
+    """Switch-v1's goals follow from the state alone: a solution made at any step of an episode, the press included,
+    acts as the one that ran from its start (a timer, a latch or a reference taken at reset would not)."""
+    env = make("Switch-v1")
+    running = SOLUTIONS["Switch-v1"](env)
+    env.reset(seed=0)
+    running.reset(env)
+    for _ in range(125):
+        action = running.act(env)
+        fresh = SOLUTIONS["Switch-v1"](env)
+        fresh.reset(env)
+        torch.testing.assert_close(fresh.act(env), action)
+        _, _, terminated, _, info = env.step(action)
+        if bool(terminated[0]):
+            break
+    env.close()
+    assert bool(info["success"][0])
+
+
 @pytest.mark.parametrize("env_id", ["BlockInCup-v1", "Stack-v1", "Pour-v1"])
 def test_a_solution_carrying_an_object_labels_the_way_back_to_its_grasp(env_id):
     """Where a student's fingers have drifted open, the solution's finger action takes them back (a zero action, as

@@ -28,6 +28,8 @@ reward. Everything else lives here once:
   ``self.acquisition``): ``start="table"`` puts the objects on a table and the hands at their pre-grasp poses;
   ``phase="grasp"`` makes the env the grasp task of Appendix B; ``hand_over`` switches to the interaction phase
   mid-episode (the two-stage runner).
+- the ``obs_previous_action`` kwarg (default: the task's, on in the Shadow tasks as in the paper) puts the previous
+  action in the observation; an imitating student goes without it (``asymdex_ms.dagger``).
 - the ``compiled`` kwarg (default: ``$ASYMDEX_COMPILE``, off) runs Eq. 1, the base lead bound, the Shadow wrist
   solve and the relative poses the observation reads from kernels compiled ahead of time (``asymdex_ms.kernels``).
 - per-episode tensors are declared once (``episode_buffers``: name -> ``episode.Buffer``): allocated, zeroed at
@@ -92,7 +94,8 @@ class BimanualEnv(BaseEnv):
     # (bang-bang actions, every space, BlockInCup-v1, Switch-v1 and two arm tasks); without this bound, a
     # contact-blocked target runs 0.26 m ahead.
     max_base_lead = (0.05, 0.3)
-    # What the observation holds besides poses (Shadow tasks: both, as in the paper).
+    # What the observation holds besides poses (Shadow tasks: both, as in the paper; the ``obs_previous_action``
+    # kwarg sets the second).
     obs_joint_velocities = True
     obs_previous_action = True
     # An object whose centre drops below this height has fallen to the ground.
@@ -139,6 +142,7 @@ class BimanualEnv(BaseEnv):
         robot_uids=None,
         base_targets: str = "target",
         compiled: bool = None,
+        obs_previous_action: bool = None,
         **kwargs,
     ):
         _check_kwargs(type(self), kwargs)
@@ -158,6 +162,8 @@ class BimanualEnv(BaseEnv):
         )
         for name, value in chosen.items():
             setattr(self, name, self.randomization_defaults[name] if value is None else as_bool(name, value))
+        if obs_previous_action is not None:
+            self.obs_previous_action = as_bool("obs_previous_action", obs_previous_action)
         self._noise_seed, self._noise_generator = None, None
         if kwargs.get("control_mode") not in (None, "pd_joint_pos"):
             raise ValueError(
