@@ -92,43 +92,39 @@ def test_the_solution_acts_on_the_state_not_on_where_its_episode_started(env_id)
     torch.testing.assert_close(*actions)
 
 
-def test_the_cap_solution_reads_its_phase_from_the_state():
-    """BottleCap-v1's phases (align, insert, squeeze, pull) follow from the state alone: a solution made at any step
-    of an episode acts as the one that ran from its start, through every phase (a step counter or a latch would put
-    the fresh one back in the first)."""
-    env = make("BottleCap-v1")
-    running = SOLUTIONS["BottleCap-v1"](env)
+def _beside_fresh_solutions(env_id: str, steps: int) -> tuple:
+    """Run a task's solution from episode seed 0 for up to ``steps`` steps, checking at every step that a solution
+    made there acts as the running one (a step counter, a latch or a reference taken at reset would not): the running
+    solution's phase at each step (where it has one) and the last step's info."""
+    env = make(env_id)
+    running = SOLUTIONS[env_id](env)
     env.reset(seed=0)
     running.reset(env)
-    phases = set()
-    for _ in range(70):
+    phases = []
+    for _ in range(steps):
         action = running.act(env)
-        fresh = SOLUTIONS["BottleCap-v1"](env)
+        fresh = SOLUTIONS[env_id](env)
         fresh.reset(env)
         torch.testing.assert_close(fresh.act(env), action)
-        assert torch.equal(fresh.phase, running.phase)
-        phases.add(int(running.phase[0]))
-        env.step(action)
-    env.close()
-    assert phases == {0, 1, 2, 3}
-
-
-def test_the_switch_solution_reads_its_goals_from_the_state():
-    """Switch-v1's goals follow from the state alone: a solution made at any step of an episode, the press included,
-    acts as the one that ran from its start (a timer, a latch or a reference taken at reset would not)."""
-    env = make("Switch-v1")
-    running = SOLUTIONS["Switch-v1"](env)
-    env.reset(seed=0)
-    running.reset(env)
-    for _ in range(125):
-        action = running.act(env)
-        fresh = SOLUTIONS["Switch-v1"](env)
-        fresh.reset(env)
-        torch.testing.assert_close(fresh.act(env), action)
+        if hasattr(running, "phase"):
+            assert torch.equal(fresh.phase, running.phase)
+            phases.append(int(running.phase[0]))
         _, _, terminated, _, info = env.step(action)
         if bool(terminated[0]):
             break
     env.close()
+    return phases, info
+
+
+def test_the_cap_solution_reads_its_phase_from_the_state():
+    """BottleCap-v1's phases (align, insert, squeeze, pull) follow from the state alone, through every phase."""
+    phases, _ = _beside_fresh_solutions("BottleCap-v1", 70)
+    assert set(phases) == {0, 1, 2, 3}
+
+
+def test_the_switch_solution_reads_its_goals_from_the_state():
+    """Switch-v1's goals follow from the state alone, the press included, to the success."""
+    _, info = _beside_fresh_solutions("Switch-v1", 125)
     assert bool(info["success"][0])
 
 
